@@ -320,7 +320,7 @@ app.add_typer(train_app, name="train")
 @train_app.command("depth", help="Train the depth network and write models/depth_net.safetensors with its card.")
 def train_depth_cmd(
     *,
-    data: Annotated[Path, typer.Option(help="A ProcRooms folder (bouncecomp dataset generate).")],
+    data: Annotated[list[Path], typer.Option(help="A ProcRooms folder (bouncecomp dataset generate); repeat to train on several.")],
     epochs: Annotated[int, typer.Option(help="Passes over the training split.")] = 30,
     batch_size: Annotated[int, typer.Option(help="Images per step.")] = 32,
     lr: Annotated[float, typer.Option(help="Peak learning rate (cosine schedule).")] = 2e-3,
@@ -328,16 +328,19 @@ def train_depth_cmd(
     work: Annotated[Path, typer.Option(help="Checkpoint, CSV log and plots; re-running resumes from here.")] = Path("runs/depth"),
     models: Annotated[Path, typer.Option("--out", help="Where the weights and card go.")] = Path("models"),
     nyu: Annotated[Optional[Path], typer.Option(help="Real NYU RGB-D samples to measure on (rgb_*.jpg, depth_*.png).")] = None,
+    init: Annotated[Optional[Path], typer.Option(help="Start from these weights (fine-tuning) instead of at random.")] = None,
 ) -> None:
     _setup_logging(False)
     try:
         from .depth.train import TrainSettings, train_from_dataset
 
         settings = TrainSettings(epochs=epochs, batch_size=batch_size, lr=lr, device=device)
-        command = " ".join(["bouncecomp", "train", "depth", "--data", str(data), "--epochs", str(epochs),
-                            "--batch-size", str(batch_size), "--lr", str(lr), "--device", device]
-                           + (["--nyu", str(nyu)] if nyu else []))
-        result = train_from_dataset(data, work_dir=work, out=models, settings=settings, nyu_dir=nyu, command=command,
+        command = " ".join(["bouncecomp", "train", "depth", *[a for d in data for a in ("--data", str(d))],
+                            "--epochs", str(epochs), "--batch-size", str(batch_size), "--lr", str(lr),
+                            "--device", device] + (["--nyu", str(nyu)] if nyu else [])
+                           + (["--init", str(init)] if init else []))
+        result = train_from_dataset(data, work_dir=work, out=models, settings=settings, nyu_dir=nyu, init=init,
+                                    command=command,
                                     on_epoch=lambda r: err.print(
                                         f"epoch {r['epoch']:4d}  train {r['train_loss']:.4f}  val {r['val_loss']:.4f}"
                                         f"  AbsRel {r['val_absrel']:.3f}  {r['seconds']:.0f} s"))
@@ -349,6 +352,45 @@ def train_depth_cmd(
         return
     err.print(f"[bold green]done[/] {result['path']}")
     out.print_json(json.dumps(result["card"]["metrics"]))
+
+
+@train_app.command("resim", help="Train the re-simulation networks G and H (and --baselines) on annotated ProcRooms "
+                                   "data; write models/resim_*.safetensors and models/resim.json.")
+def train_resim_cmd(
+    *,
+    data: Annotated[list[Path], typer.Option(help="A ProcRooms folder annotated with `bouncecomp dataset annotate DIR --depth-backend learned`; repeat for several.")],
+    epochs: Annotated[int, typer.Option(help="Passes over the training split (the paper: 1000).")] = 1000,
+    batch_size: Annotated[int, typer.Option(help="Samples per step.")] = 256,
+    lr: Annotated[float, typer.Option(help="Adam learning rate.")] = 2e-4,
+    baselines: Annotated[bool, typer.Option("--baselines", help="Also train the 2D and 3D regression baselines.")] = False,
+    device: Annotated[str, typer.Option(help="auto (CUDA when present), cpu or cuda.")] = "auto",
+    work: Annotated[Path, typer.Option(help="Checkpoint, CSV log and plots; re-running resumes from here.")] = Path("runs/resim"),
+    models: Annotated[Path, typer.Option("--out", help="Where the weights and card go.")] = Path("models"),
+) -> None:
+    _setup_logging(False)
+    try:
+        from .resim.train import ResimTrainSettings, train_from_dataset
+
+        settings = ResimTrainSettings(epochs=epochs, batch_size=batch_size, lr=lr, device=device, baselines=baselines)
+        command = " ".join(["bouncecomp", "train", "resim", *[a for d in data for a in ("--data", str(d))],
+                            "--epochs", str(epochs), "--batch-size", str(batch_size), "--lr", str(lr),
+                            "--device", device] + (["--baselines"] if baselines else []))
+
+        def report(r: dict) -> None:
+            if r["epoch"] % 10 == 0 or r["epoch"] == epochs:
+                err.print(f"epoch {r['epoch']:5d}  G L2 {r['g_l2']:.4f}  val G L2 {r['val_g_l2']:.4f}"
+                          f" (uncorrected {r['val_x0_l2']:.4f})  H {r['h_loss']:.4f}  {r['seconds']:.2f} s")
+
+        result = train_from_dataset(data, work_dir=work, out=models, settings=settings, command=command,
+                                    on_epoch=report)
+    except (Exception, KeyboardInterrupt) as exc:  # noqa: BLE001 - the boundary
+        if isinstance(exc, KeyboardInterrupt):
+            err.print("[bold red]interrupted:[/] the checkpoint (every 10 epochs) is kept; re-run to resume")
+            raise typer.Exit(130)
+        _fail(exc)
+        return
+    err.print("[bold green]done[/] " + ", ".join(result["paths"]))
+    out.print_json(json.dumps(result["card"]["validation"]))
 
 
 @app.command("version", help="Print the version.")

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 import sys
 from dataclasses import dataclass, field, fields, replace
 from importlib import resources
@@ -99,7 +100,13 @@ def presets_dir() -> Path:
     return _resource_dir("presets")
 
 
+MODELS_ENV = "BOUNCECOMP_MODELS"
+"""Environment variable naming another models folder (a studio's own trained networks)."""
+
+
 def models_dir() -> Path:
+    if os.environ.get(MODELS_ENV):
+        return Path(os.environ[MODELS_ENV])
     return _resource_dir("models")
 
 

@@ -75,3 +75,14 @@ def read_card(name: str) -> dict:
     if not isinstance(card, dict):
         raise InputError("model card must be a JSON object", path=path)
     return card
+
+
+def fingerprint(path: str | Path) -> str:
+    """Hex SHA-256 of a weights file: what data annotated with it, or a card, can be checked against."""
+    import hashlib
+
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for chunk in iter(lambda: fh.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()

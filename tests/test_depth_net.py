@@ -1,6 +1,8 @@
 """The depth network: shapes at any aspect ratio, a tiny training run, bit-exact save/load."""
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import torch
@@ -136,3 +138,19 @@ def test_real_nyu_evaluation_of_the_prior_backend():
     # Median scaling can only help a layout prior that gets the room's size wrong.
     assert r["median_scaled"]["absrel"] < r["unscaled"]["absrel"]
     assert 0 < r["unscaled"]["delta1"] < 1
+
+
+def test_fine_tuning_starts_from_the_given_weights(tmp_path):
+    start = DepthNet(replace(TINY, input_long_side=64))
+    with torch.no_grad():
+        for p in start.parameters():
+            p.add_(torch.randn_like(p) * 0.1)
+    path = save_weights(start, tmp_path / "start.safetensors", {"data": "test"})
+    data = _rooms(8)
+    s = TrainSettings(epochs=1, batch_size=8, lr=0.0, crop=(64, 32), net=TINY, device="cpu")
+    net, _ = train(data, data, tmp_path / "work", s, init=path)  # lr 0: no weight moves (batch-norm statistics do)
+    for a, b in zip(start.parameters(), net.parameters()):
+        assert torch.equal(a, b)
+    other = save_weights(DepthNet(replace(TINY, decoder_width=16)), tmp_path / "other.safetensors", {"data": "t"})
+    with pytest.raises(InputError, match="another network configuration"):
+        train(data, data, tmp_path / "work2", s, init=other)

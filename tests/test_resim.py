@@ -172,3 +172,50 @@ def test_cli_variants_write_distinct_clips(tiny_models, tmp_path):
     a, b = (json.loads((out / f"room_v{k}" / "trajectory.json").read_text()) for k in (1, 2))
     assert a["resim"]["mode"] == "traj"
     assert [f["position"] for f in a["frames"]] != [f["position"] for f in b["frames"]]
+
+
+@pytest.mark.usefixtures("gl")
+def test_annotate_then_train_resim_from_the_cli(tmp_path, monkeypatch):
+    """dataset generate -> annotate with the learned backend (encodings stored) -> train resim -> weights
+    the pipeline loads."""
+    import json
+
+    from typer.testing import CliRunner
+
+    from bouncecomp.cli import app
+    from bouncecomp.config import MODELS_ENV
+    from bouncecomp.depth.net import DepthNet, DepthNetConfig
+    from bouncecomp.depth.train import save_weights
+    from bouncecomp.resim import resimulate
+    from bouncecomp.resim.train import resim_split
+    from bouncecomp.synth import dataset
+
+    models = tmp_path / "models"
+    models.mkdir()
+    torch.manual_seed(0)
+    dcfg = DepthNetConfig(widths=(8, 8, 16, 16, 32), decoder_width=8, input_long_side=64)
+    save_weights(DepthNet(dcfg), models / "depth_net.safetensors", {"data": "test"})
+    monkeypatch.setenv(MODELS_ENV, str(models))  # spawned annotation workers see it too
+    data = tmp_path / "set"
+    dataset.generate(data, n=20, config="paper", seed=3, workers=1, shard_size=10)
+    cli = CliRunner()
+    r = cli.invoke(app, ["train", "resim", "--data", str(data), "--work", str(tmp_path / "w"), "--out", str(models),
+                         "--epochs", "2"])
+    assert r.exit_code == 2 and "annotate" in r.output and "Traceback" not in r.output  # one line: what to run
+    dataset.annotate(data, depth_backend="learned", workers=1)
+    split = resim_split([data], "train")
+    assert split.image.shape[1] == 32 and split.x0.shape[1:] == (T, 3) and split.depth_stats.shape[1] == DEPTH_STATS
+    assert (split.z_range[:, 0] < split.z_range[:, 1]).all()
+    r = cli.invoke(app, ["train", "resim", "--data", str(data), "--work", str(tmp_path / "w"), "--out", str(models),
+                         "--epochs", "3", "--batch-size", "4"])
+    assert r.exit_code == 0, r.output
+    card = json.loads((models / "resim.json").read_text())
+    assert card["reproduce"].startswith("bouncecomp train resim --data") and card["training"]["epochs_run"] == 3
+    assert card["config"]["image_size"] == 32
+    resimulate.load_models.cache_clear()
+    try:
+        m = resimulate.load_models()
+        x = resimulate.update_trajectory(m, split.image[0], split.x0[0], 0.0)
+        assert x.shape == (T, 3) and np.isfinite(x).all()
+    finally:
+        resimulate.load_models.cache_clear()

@@ -47,7 +47,8 @@ def is_metric_config(config) -> bool:
             or getattr(config, "model_type", None) in _METRIC_MODEL_TYPES)
 
 
-def disparity_to_depth(disparity: np.ndarray, median_depth: float = RELATIVE_MEDIAN_DEPTH) -> tuple[np.ndarray, np.ndarray]:
+def disparity_to_depth(disparity: np.ndarray,
+                       median_depth: float = RELATIVE_MEDIAN_DEPTH) -> tuple[np.ndarray, np.ndarray]:
     """(H, W) relative inverse depth -> ((H, W) float32 metres, (H, W) bool valid).
 
     ``z = c / d`` with ``c`` such that median(z[valid]) == median_depth.

@@ -42,13 +42,18 @@ class LearnedDepth:
 
     name = "learned"
 
-    def __init__(self, path: Path):
-        self.path = path
+    def __init__(self, path: Path | str):
+        self.path = Path(path)
         self.net = _load(str(path))
 
     def estimate(self, rgb: np.ndarray, K: Intrinsics, camera: CameraSettings) -> DepthMap:
-        z, _ = self.predict(rgb, K)
-        return DepthMap(z, np.ones(z.shape, bool), "metric", f"learned:{self.path.name}")
+        return self.estimate_with_encoding(rgb, K, camera)[0]
+
+    def estimate_with_encoding(self, rgb: np.ndarray, K: Intrinsics,
+                               camera: CameraSettings) -> tuple[DepthMap, np.ndarray]:
+        """The depth map and the image encoding, from one pass of the network."""
+        z, encoding = self.predict(rgb, K)
+        return DepthMap(z, np.ones(z.shape, bool), "metric", f"learned:{self.path.name}"), encoding
 
     def predict(self, rgb: np.ndarray, K: Intrinsics) -> tuple[np.ndarray, np.ndarray]:
         """-> (depth (H, W) float32 metres, image encoding (C,) float32)."""

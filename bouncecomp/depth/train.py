@@ -193,8 +193,13 @@ def evaluate(net: DepthNet, data: DepthData, settings: TrainSettings, device, ma
 
 
 def train(train_data: DepthData, val_data: DepthData, work_dir: str | Path, settings: TrainSettings = TrainSettings(),
-          *, on_epoch: Optional[Callable[[dict], None]] = None) -> tuple[DepthNet, list[dict]]:
-    """Train (or resume from ``work_dir``'s checkpoint) and return the net and the per-epoch log."""
+          *, init: Optional[str | Path] = None,
+          on_epoch: Optional[Callable[[dict], None]] = None) -> tuple[DepthNet, list[dict]]:
+    """Train (or resume from ``work_dir``'s checkpoint) and return the net and the per-epoch log.
+
+    ``init``: weights (safetensors with their card) to start from instead of a random
+    initialisation (fine-tuning); a checkpoint in ``work_dir`` takes precedence.
+    """
     work = Path(work_dir)
     work.mkdir(parents=True, exist_ok=True)
     device = resolve_device(settings.device)
@@ -202,6 +207,11 @@ def train(train_data: DepthData, val_data: DepthData, work_dir: str | Path, sett
     # Inference resizes photos to the scale the network was trained at.
     settings = replace(settings, net=replace(settings.net, input_long_side=max(settings.crop)))
     net = DepthNet(settings.net).to(device)
+    if init is not None:
+        start_net = load_weights(init)
+        if start_net.cfg.to_dict() != settings.net.to_dict():
+            raise InputError("the --init weights have another network configuration", path=init)
+        net.load_state_dict(start_net.state_dict())
     opt = torch.optim.AdamW(net.parameters(), lr=settings.lr, weight_decay=settings.weight_decay)
     steps_per_epoch = max(1, len(train_data) // settings.batch_size)
     total = settings.epochs * steps_per_epoch
@@ -295,21 +305,30 @@ def settings_dict(s: TrainSettings) -> dict:
     return d
 
 
-def dataset_split(folder: str | Path, split: str) -> DepthData:
-    """A ProcRooms split as DepthData (see ``bouncecomp.synth``)."""
+def dataset_split(folder: str | Path | list, split: str) -> DepthData:
+    """A ProcRooms split as DepthData (see ``bouncecomp.synth``); several folders are concatenated."""
     from ..synth import load_samples
 
-    s = load_samples(folder, split=split, fields=["rgb", "depth", "intrinsics"])
-    if not len(s.get("rgb", [])):
-        raise InputError(f"the {split} split is empty", path=folder)
-    width = s["rgb"].shape[2]
-    return DepthData(s["rgb"], s["depth"].astype(np.float32), s["intrinsics"][:, 0] / width)
+    folders = folder if isinstance(folder, (list, tuple)) else [folder]
+    parts = []
+    for f in folders:
+        s = load_samples(f, split=split, fields=["rgb", "depth", "intrinsics"])
+        if not len(s.get("rgb", [])):
+            raise InputError(f"the {split} split is empty", path=f)
+        parts.append(s)
+    if len({p["rgb"].shape[1:] for p in parts}) > 1:
+        raise InputError("the data sets have different image sizes", path=folders[0])
+    rgb = np.concatenate([p["rgb"] for p in parts])
+    depth = np.concatenate([p["depth"].astype(np.float32) for p in parts])
+    fx_norm = np.concatenate([p["intrinsics"][:, 0] / p["rgb"].shape[2] for p in parts])
+    return DepthData(rgb, depth, fx_norm)
 
 
-def train_from_dataset(data_dir: str | Path, *, work_dir: str | Path, out: str | Path,
+def train_from_dataset(data_dir: str | Path | list, *, work_dir: str | Path, out: str | Path,
                        settings: TrainSettings = TrainSettings(), nyu_dir: Optional[str | Path] = None,
-                       command: str = "", on_epoch: Optional[Callable[[dict], None]] = None) -> dict:
-    """Train on a ProcRooms folder, measure, and write ``out/depth_net.safetensors`` with its card.
+                       init: Optional[str | Path] = None, command: str = "",
+                       on_epoch: Optional[Callable[[dict], None]] = None) -> dict:
+    """Train on ProcRooms folders, measure, and write ``out/depth_net.safetensors`` with its card.
 
     The card holds the data, the schedule, the final losses, ProcRooms test metrics and,
     when ``nyu_dir`` holds the real NYU samples, the real-photo metrics beside the prior's.
@@ -320,25 +339,32 @@ def train_from_dataset(data_dir: str | Path, *, work_dir: str | Path, out: str |
     from .net import predict
 
     t0 = time.time()
-    manifest = load_manifest(data_dir)
-    tr, va = dataset_split(data_dir, "train"), dataset_split(data_dir, "val")
-    net, history = train(tr, va, work_dir, settings, on_epoch=on_epoch)
+    folders = list(data_dir) if isinstance(data_dir, (list, tuple)) else [data_dir]
+    manifests = [load_manifest(f) for f in folders]
+    tr, va = dataset_split(folders, "train"), dataset_split(folders, "val")
+    net, history = train(tr, va, work_dir, settings, init=init, on_epoch=on_epoch)
+    init_card = None if init is None else json.loads(Path(init).with_suffix(".json").read_text())
     net = net.cpu().eval()
     del tr, va
-    test = dataset_split(data_dir, "test")
-    rows = []
-    for i in range(len(test)):
-        z, _ = predict(net, test.rgb[i], float(test.fx_norm[i]) * test.rgb.shape[2])
-        rows.append(depth_metrics(z, test.depth[i]))
+    test_metrics = {}
+    for f in folders:
+        test = dataset_split(f, "test")
+        rows = []
+        for i in range(len(test)):
+            z, _ = predict(net, test.rgb[i], float(test.fx_norm[i]) * test.rgb.shape[2])
+            rows.append(depth_metrics(z, test.depth[i]))
+        name = Path(f).name
+        test_metrics[name] = {k: v for k, v in mean_metrics(rows).items() if k != "scale"}
     card = {
         "name": "depth_net",
         "what": "bouncecomp's single-image depth network: residual encoder + U-Net decoder, metric depth for a "
                 "canonical 60-degree camera rescaled by the photo's focal length; its pooled encoder features "
                 "are the image encoding of the re-simulation networks (the paper used an ImageNet "
                 "Inception-ResNet, which cannot be had offline).",
-        "data": {"folder": str(data_dir), "format": manifest.get("format"), "config": manifest.get("config"),
-                 "seed": manifest.get("seed"), "samples": manifest.get("n"), "code_revision": manifest.get("code_revision"),
-                 "splits": {k: v.get("samples") for k, v in manifest.get("splits", {}).items()}},
+        "data": [{"folder": str(f), "format": m.get("format"), "config": m.get("config"), "seed": m.get("seed"),
+                  "samples": m.get("n"), "code_revision": m.get("code_revision"),
+                  "splits": {k: v.get("samples") for k, v in m.get("splits", {}).items()}}
+                 for f, m in zip(folders, manifests)],
         "training": {**settings_dict(settings), "device": str(resolve_device(settings.device)),
                      "augmentations": ["random crop 0.7-1.0 (field of view follows)", "horizontal flip", "gamma",
                                        "exposure", "white balance", "saturation", "contrast", "vignetting",
@@ -347,8 +373,11 @@ def train_from_dataset(data_dir: str | Path, *, work_dir: str | Path, out: str |
                                "multi-scale log-depth gradient matching",
                      "epochs_run": len(history), "wall_seconds": round(time.time() - t0, 1),
                      "seconds_per_epoch": round(float(np.mean([h["seconds"] for h in history])), 1)},
+        "initialised_from": None if init_card is None else {
+            "weights": Path(init).name, "data": init_card.get("data"), "training": init_card.get("training"),
+            "final": init_card.get("final"), "reproduce": init_card.get("reproduce")},
         "final": history[-1],
-        "metrics": {"procrooms_test": {k: v for k, v in mean_metrics(rows).items() if k != "scale"}},
+        "metrics": {"procrooms_test": test_metrics},
         "reproduce": command,
         "licence": "MIT, like the code: trained only on data this project generates",
     }

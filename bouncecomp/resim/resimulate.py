@@ -39,8 +39,6 @@ class ResimModels:
 @lru_cache(maxsize=1)
 def load_models(folder: Optional[str] = None) -> ResimModels:
     """G and H from ``models/`` (loaded once per process)."""
-    import torch
-
     root = Path(folder) if folder else weights.models_dir()
     if not all((root / n).is_file() for n in NAMES.values()):
         raise BackendUnavailable("the re-simulation networks",

@@ -220,3 +220,93 @@ def save_nets(nets: dict, folder: str | Path, card: dict, cfg: ResimConfig) -> l
                                               metadata={"config": cfg.to_dict()}))
     (folder / "resim.json").write_text(json.dumps(dict(card, config=cfg.to_dict()), indent=2) + "\n")
     return paths
+
+
+# ---------------------------------------------------------------------------
+# From an annotated ProcRooms data set
+# ---------------------------------------------------------------------------
+ANNOTATION = "learned"
+"""The networks learn to correct simulations on the shipped depth network's estimates, and
+read its image encoding: the data set must be annotated with that backend."""
+
+
+def resim_split(folders, split: str) -> ResimData:
+    """A split of annotated ProcRooms folders as ResimData.
+
+    Samples whose throw could not be simulated on the estimated depth (``ok`` false)
+    are left out; the true depth gives H's target range.
+    """
+    from ..synth import load_samples
+
+    folders = list(folders) if isinstance(folders, (list, tuple)) else [folders]
+    parts = []
+    for f in folders:
+        if not (Path(f) / "annot" / ANNOTATION / "manifest.json").is_file():
+            raise InputError(f"has no {ANNOTATION} annotation; run `bouncecomp dataset annotate {f} "
+                             f"--depth-backend {ANNOTATION}` first", path=f)
+        s = load_samples(f, split=split, annotation=ANNOTATION,
+                         fields=["trajectory", "depth", "trajectory0", "depth0", "valid0", "ok", "encoding"])
+        if "encoding" not in s:
+            raise InputError("its learned annotation has no image encodings (made by an older version); "
+                             "delete annot/learned and annotate again", path=f)
+        keep = s["ok"] & np.isfinite(s["trajectory0"]).all((1, 2)) & np.isfinite(s["trajectory"]).all((1, 2))
+        stats = np.stack([_depth_stats(z, v) for z, v in zip(s["depth0"][keep], s["valid0"][keep])])
+        gt = s["depth"][keep].astype(np.float32)
+        z_range = np.stack([gt.reshape(len(gt), -1).min(1), gt.reshape(len(gt), -1).max(1)], 1)
+        parts.append(ResimData(s["encoding"][keep].astype(np.float32), s["trajectory0"][keep].astype(np.float32),
+                               s["trajectory"][keep].astype(np.float32), stats, z_range.astype(np.float32)))
+    if not sum(len(p) for p in parts):
+        raise InputError(f"the {split} split has no usable samples", path=folders[0])
+    return ResimData(*(np.concatenate([getattr(p, k) for p in parts])
+                       for k in ("image", "x0", "x_gt", "depth_stats", "z_range")))
+
+
+def _depth_stats(z: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    from .nets import depth_statistics
+
+    zs = torch.as_tensor(z[valid].astype(np.float32)[None])
+    return depth_statistics(zs)[0].numpy()
+
+
+def train_from_dataset(folders, *, work_dir: str | Path, out: str | Path,
+                       settings: ResimTrainSettings = ResimTrainSettings(), command: str = "",
+                       on_epoch: Optional[Callable[[dict], None]] = None) -> dict:
+    """Train on annotated ProcRooms folders and write ``out/resim_*.safetensors`` with ``out/resim.json``."""
+    from ..synth import load_manifest
+
+    folders = list(folders) if isinstance(folders, (list, tuple)) else [folders]
+    t0 = time.time()
+    tr, va = resim_split(folders, "train"), resim_split(folders, "val")
+    cfg = settings.net
+    if tr.image.shape[1] != cfg.image_size:
+        from dataclasses import replace
+
+        settings = replace(settings, net=replace(cfg, image_size=int(tr.image.shape[1])))
+    nets, history = train(tr, va, work_dir, settings, on_epoch=on_epoch)
+    last = history[-1]
+    card = {
+        "name": "resim",
+        "what": "the re-simulation networks of the paper: G (trajectory update, with noise z) and H (depth "
+                "range correction); the discriminator D is only used in training and not shipped.",
+        "data": [{"folder": str(f), "config": load_manifest(f).get("config"), "seed": load_manifest(f).get("seed"),
+                  "annotation": json.loads((Path(f) / "annot" / ANNOTATION / "manifest.json").read_text())
+                  .get("weights_sha256")} for f in folders],
+        "samples": {"train": len(tr), "val": len(va)},
+        "image_encoding": "pooled encoder features of models/depth_net.safetensors (the paper used an ImageNet "
+                          "Inception-ResNet, which cannot be had offline)",
+        "training": {"epochs": settings.epochs, "batch_size": settings.batch_size, "lr": settings.lr,
+                     "betas": list(settings.betas), "seed": settings.seed, "baselines": settings.baselines,
+                     "device": str(_device(settings.device)), "epochs_run": len(history),
+                     "wall_seconds": round(time.time() - t0, 1),
+                     "seconds_per_epoch": round(float(np.mean([h["seconds"] for h in history])), 3),
+                     "losses": "equation 4 (adversarial) + 100 x L2 weighted 1 - 0.005 epoch (zero from 200); "
+                               "H: L2 on (Z_min, Z_max)"},
+        "final": {k: (round(v, 6) if isinstance(v, float) else v) for k, v in last.items()},
+        "validation": {"l2_3d_G": last["val_g_l2"], "l2_3d_uncorrected": last["val_x0_l2"],
+                       "h_loss": last["val_h_loss"],
+                       "note": "mean over time of the squared 3D distance (m^2) to the ground truth, z = 0"},
+        "reproduce": command,
+        "licence": "MIT, like the code: trained only on data this project generates",
+    }
+    paths = save_nets(nets, out, card, settings.net)
+    return {"paths": [str(p) for p in paths], "card": card}

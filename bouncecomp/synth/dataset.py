@@ -83,6 +83,7 @@ ANNOTATION_FIELDS = {
     "gravity0": "(3,) float64: gravity the geometry stage estimated from Z0",
     "ok": "() bool: X0 could be simulated",
     "note": "() str: why not, when not",
+    "encoding": "(C,) float32: the learned depth network's image encoding (learned annotations only)",
 }
 
 
@@ -341,6 +342,11 @@ def annotate(folder: str | Path, *, depth_backend: str = "prior", model: Optiona
     out = folder / "annot" / name
     identity = {"format": FORMAT, "backend": name, "model": model, "camera": asdict(ANNOTATION_CAMERA),
                 "geometry": asdict(GeometrySettings())}
+    if name == "learned":  # retrained weights make a new Z0 and new encodings
+        from ..depth.learned import weights_path
+        from ..weights import fingerprint
+
+        identity["weights_sha256"] = fingerprint(weights_path())
     if (out / MANIFEST).exists():
         old = json.loads((out / MANIFEST).read_text())
         for key, value in identity.items():
@@ -407,10 +413,16 @@ def _annotate_shard(job: dict, tick) -> bytes:
         rgb = shard["rgb"][i]
         fx, fy, cx, cy = (float(v) for v in shard["intrinsics"][i])
         K = Intrinsics(fx, fy, cx, cy, rgb.shape[1], rgb.shape[0], "dataset")
-        dm = backend.estimate(rgb, K, ANNOTATION_CAMERA)
+        encoding = None
+        if hasattr(backend, "estimate_with_encoding"):
+            dm, encoding = backend.estimate_with_encoding(rgb, K, ANNOTATION_CAMERA)
+        else:
+            dm = backend.estimate(rgb, K, ANNOTATION_CAMERA)
         row = {"index": np.int64(shard["index"][i]), "depth0": dm.z.astype(cfg.depth_dtype), "valid0": dm.valid,
                "trajectory0": np.full((n_states, 3), np.nan, np.float32), "contacts0": np.zeros(n_states, bool),
                "gravity0": np.full(3, np.nan), "ok": np.bool_(False), "note": ""}
+        if encoding is not None:
+            row["encoding"] = encoding.astype(np.float32)
         try:
             geo = scene_geometry(dm.z, dm.valid, K, GeometrySettings(), ANNOTATION_CAMERA, seed=int(shard["index"][i]))
             row["gravity0"] = geo.gravity.astype(np.float64)
