@@ -5,9 +5,10 @@ VENV    := .venv
 VPY     := $(VENV)/bin/python
 STAMP   := $(VENV)/.bouncecomp-installed
 DEBS    := libegl1 libgl1-mesa-dri libosmesa6 libusb-1.0-0 libgomp1
+TEST_DEBS := chromium
 PYTEST_ARGS ?=
 
-.PHONY: setup demo test test-slow bench doctor clean
+.PHONY: setup test-setup demo test test-slow bench doctor clean
 
 setup: $(STAMP)
 
@@ -30,10 +31,19 @@ demo: setup
 	$(VENV)/bin/bouncecomp examples/livingroom.png --ball tennis --depth examples/livingroom_depth.png \
 	  --start 900,250 --start-depth 3.3 --speed 1.5 --aim 500,300 --duration 3 --out out
 
-test: setup
+# The user-study page is tested in headless Chromium.
+test-setup: setup
+	@missing=""; for p in $(TEST_DEBS); do dpkg -s $$p >/dev/null 2>&1 || missing="$$missing $$p"; done; \
+	if [ -n "$$missing" ]; then \
+	  echo "installing Debian packages for the tests:$$missing"; \
+	  SUDO=""; [ "$$(id -u)" = 0 ] || SUDO=sudo; \
+	  $$SUDO apt-get update -qq && DEBIAN_FRONTEND=noninteractive $$SUDO apt-get install -y -qq --no-install-recommends $$missing; \
+	fi
+
+test: test-setup
 	$(VPY) -m pytest -q $(PYTEST_ARGS)
 
-test-slow: setup
+test-slow: test-setup
 	$(VPY) -m pytest -q -m slow $(PYTEST_ARGS)
 
 bench: setup
