@@ -29,7 +29,8 @@ def _data(n=256, seed=0):
     z_true = np.stack([depth - 1, depth + 2], 1).astype(np.float32)
     zs = depth_statistics(torch.as_tensor(np.stack([np.linspace(d - 1, d + 2, 50) * s for d, s in zip(depth, scale)]),
                                           dtype=torch.float32)).numpy()
-    return ResimData(image, x0, x_gt, zs, z_true)
+    K = np.tile(np.array([[100.0, 100.0, 80.0, 60.0, 160.0, 120.0]], np.float32), (n, 1))
+    return ResimData(image, x0, x_gt, zs, z_true, K)
 
 
 def test_l2_weight_schedule_is_exactly_one_minus_half_a_percent_per_epoch():
@@ -71,6 +72,7 @@ def test_tiny_training_lowers_g_l2_and_h_loss_and_resumes(tmp_path):
     assert last["val_g_l2"] < last["val_x0_l2"]  # the correction beats the uncorrected simulation
     assert last["h_loss"] < 0.5 * first["h_loss"]
     assert last["regression3d_l2"] < first["regression3d_l2"]
+    assert last["regression2d_l2"] < first["regression2d_l2"]
     assert (tmp_path / "resim_log.csv").is_file() and (tmp_path / "resim_l2.png").is_file()
     nets2, hist2 = train(data, val, tmp_path, s)  # finished: resumes at the end, trains nothing
     assert hist2 == hist

@@ -111,7 +111,9 @@ class Regression(nn.Module):
     """The paper's 2D / 3D regression baselines: G's architecture without z, from the image and the throw.
 
     The trajectory input is replaced by the initial conditions (first two states,
-    i.e. start and launch velocity), since these baselines do not simulate.
+    i.e. start and launch velocity), since these baselines do not simulate. The 3D
+    one works in camera metres; the 2D one in image coordinates normalised to [0, 1]
+    (``project_uv``), as the paper's "only two dimensions for input/output".
     """
 
     def __init__(self, cfg: ResimConfig = ResimConfig(), dims: int = 3):
@@ -124,6 +126,13 @@ class Regression(nn.Module):
         start = x0[:, :2, :self.dims]
         h = self.encode(torch.cat([start[:, 0], start[:, 1] - start[:, 0]], 1))
         return start[:, :1] + self.decode(torch.cat([h, image], 1)).view(len(x0), T, self.dims)
+
+
+def project_uv(x: torch.Tensor, intrinsics: torch.Tensor) -> torch.Tensor:
+    """(B, T, 3) camera points, (B, 6) fx, fy, cx, cy, width, height -> (B, T, 2) image coordinates / size."""
+    fx, fy, cx, cy, w, h = (intrinsics[:, i, None] for i in range(6))
+    z = x[..., 2].clamp_min(1e-3)
+    return torch.stack([(fx * x[..., 0] / z + cx) / w, (fy * x[..., 1] / z + cy) / h], -1)
 
 
 def depth_statistics(z: torch.Tensor) -> torch.Tensor:

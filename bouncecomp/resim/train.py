@@ -25,7 +25,8 @@ import torch.nn.functional as F
 
 from .. import weights
 from ..errors import InputError
-from .nets import DepthCorrection, Discriminator, Regression, ResimConfig, TrajectoryUpdate, l2_weight
+from .nets import (DepthCorrection, Discriminator, Regression, ResimConfig, TrajectoryUpdate, l2_weight,
+                   project_uv)
 
 log = logging.getLogger("bouncecomp")
 
@@ -44,13 +45,16 @@ class ResimData:
     """(N, DEPTH_STATS) encodings of Z0 (nets.depth_statistics)."""
     z_range: np.ndarray
     """(N, 2) true depth range (min, max) in metres: H's target."""
+    intrinsics: Optional[np.ndarray] = None
+    """(N, 6) fx, fy, cx, cy, width, height: the 2D regression baseline works in image coordinates."""
 
     def __len__(self) -> int:
         return len(self.x0)
 
     def tensors(self, device) -> dict[str, torch.Tensor]:
-        return {k: torch.as_tensor(getattr(self, k), dtype=torch.float32, device=device)
-                for k in ("image", "x0", "x_gt", "depth_stats", "z_range")}
+        keys = ["image", "x0", "x_gt", "depth_stats", "z_range"] + (["intrinsics"] if self.intrinsics is not None
+                                                                    else [])
+        return {k: torch.as_tensor(getattr(self, k), dtype=torch.float32, device=device) for k in keys}
 
 
 @dataclass(frozen=True)
@@ -161,15 +165,25 @@ def _step(nets, opts, b, w: float) -> dict[str, float]:
     h_loss.backward()
     opts["H"].step()
     out.update(d_loss=d_loss.item(), g_adv=adv.item(), g_l2=l2.item(), h_loss=h_loss.item())
-    for name, dims in (("regression3d", 3), ("regression2d", 2)):
+    for name in ("regression3d", "regression2d"):
         if name in nets:
-            pred = nets[name](b["image"], b["x0"])
-            loss = ((pred - b["x_gt"][..., :dims]) ** 2).sum(-1).mean()
+            x0, gt = regression_io(name, b)
+            pred = nets[name](b["image"], x0)
+            loss = ((pred - gt) ** 2).sum(-1).mean()
             opts[name].zero_grad(set_to_none=True)
             loss.backward()
             opts[name].step()
             out[f"{name}_l2"] = loss.item()
     return out
+
+
+def regression_io(name: str, b: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
+    """A regression baseline's input trajectory and target: camera metres (3D) or normalised pixels (2D)."""
+    if name == "regression3d":
+        return b["x0"], b["x_gt"]
+    if "intrinsics" not in b:
+        raise InputError("the 2D regression baseline needs the cameras' intrinsics in the training data")
+    return project_uv(b["x0"], b["intrinsics"]), project_uv(b["x_gt"], b["intrinsics"])
 
 
 @torch.no_grad()
@@ -245,7 +259,8 @@ def resim_split(folders, split: str) -> ResimData:
             raise InputError(f"has no {ANNOTATION} annotation; run `bouncecomp dataset annotate {f} "
                              f"--depth-backend {ANNOTATION}` first", path=f)
         s = load_samples(f, split=split, annotation=ANNOTATION,
-                         fields=["trajectory", "depth", "trajectory0", "depth0", "valid0", "ok", "encoding"])
+                         fields=["trajectory", "depth", "intrinsics", "trajectory0", "depth0", "valid0", "ok",
+                                 "encoding"])
         if "encoding" not in s:
             raise InputError("its learned annotation has no image encodings (made by an older version); "
                              "delete annot/learned and annotate again", path=f)
@@ -253,12 +268,15 @@ def resim_split(folders, split: str) -> ResimData:
         stats = np.stack([_depth_stats(z, v) for z, v in zip(s["depth0"][keep], s["valid0"][keep])])
         gt = s["depth"][keep].astype(np.float32)
         z_range = np.stack([gt.reshape(len(gt), -1).min(1), gt.reshape(len(gt), -1).max(1)], 1)
+        h, w = s["depth"].shape[1:3]
+        K = np.concatenate([s["intrinsics"][keep], np.tile([w, h], (int(keep.sum()), 1))], 1)
         parts.append(ResimData(s["encoding"][keep].astype(np.float32), s["trajectory0"][keep].astype(np.float32),
-                               s["trajectory"][keep].astype(np.float32), stats, z_range.astype(np.float32)))
+                               s["trajectory"][keep].astype(np.float32), stats, z_range.astype(np.float32),
+                               K.astype(np.float32)))
     if not sum(len(p) for p in parts):
         raise InputError(f"the {split} split has no usable samples", path=folders[0])
     return ResimData(*(np.concatenate([getattr(p, k) for p in parts])
-                       for k in ("image", "x0", "x_gt", "depth_stats", "z_range")))
+                       for k in ("image", "x0", "x_gt", "depth_stats", "z_range", "intrinsics")))
 
 
 def _depth_stats(z: np.ndarray, valid: np.ndarray) -> np.ndarray:
