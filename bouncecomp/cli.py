@@ -393,6 +393,146 @@ def train_resim_cmd(
     out.print_json(json.dumps(result["card"]["validation"]))
 
 
+@app.command("eval", help="The paper's Table 1 on a ProcRooms split (every baseline, ablation and ours, with 95% "
+                          "bootstrap intervals) and plausibility rates; writes OUT/table1.json, table1.md and plots.")
+def eval_cmd(
+    *,
+    data: Annotated[Path, typer.Option(help="A ProcRooms folder annotated with the learned backend.")],
+    split: Annotated[str, typer.Option(help="train, val or test.")] = "test",
+    out_dir: Annotated[Path, typer.Option("--out", "-o", help="Where the results go.")] = Path("results"),
+    limit: Annotated[Optional[int], typer.Option(help="Only the first N usable samples (a quick look).")] = None,
+    n_boot: Annotated[int, typer.Option(help="Bootstrap resamples per interval.")] = 1000,
+    nyu: Annotated[Optional[Path], typer.Option(help="Also the real-depth comparison on these NYU RGB-D samples (rgb_*.jpg, depth_*.png).")] = None,
+) -> None:
+    _setup_logging(False)
+    try:
+        from rich.progress import Progress
+
+        from .evaluate import table1
+
+        settings = table1.EvalSettings(split=split, limit=limit, n_boot=n_boot)
+        with Progress(console=err, transient=True) as bar:
+            task = bar.add_task(f"eval {split}", total=None)
+            result = table1.evaluate(data, out_dir, settings,
+                                     progress=lambda k, n: bar.update(task, completed=k, total=n))
+        if nyu is not None:
+            from .evaluate import real_depth
+
+            result["nyu"] = real_depth.evaluate_nyu(nyu, out_dir)
+    except (Exception, KeyboardInterrupt) as exc:  # noqa: BLE001 - the boundary
+        if isinstance(exc, KeyboardInterrupt):
+            err.print("[bold red]interrupted:[/] no results were written")
+            raise typer.Exit(130)
+        _fail(exc)
+        return
+    from .evaluate import real_depth, table1
+
+    out.print(table1.markdown(result))
+    if "nyu" in result:
+        out.print(real_depth.markdown(result["nyu"]))
+    err.print(f"[bold green]done[/] {out_dir}/table1.json ({result['n']} samples, {result['seconds']:.0f} s)")
+
+
+study_app = typer.Typer(no_args_is_help=True, rich_markup_mode=None,
+                        help="A blind side-by-side study for people: which clip looks more realistic?")
+app.add_typer(study_app, name="study")
+STUDY_METHODS = {"full": "Ours", "off": "Depth + fwdS.", "depth": "DepNet", "traj": "TrajNet"}
+
+
+@study_app.command("make", help="Render each photo with two --resim modes and build OUT/index.html, a self-contained "
+                                "voting page (votes download as CSV), with the secret OUT/key.json.")
+@shot_options
+def study_make_cmd(
+    photos: Annotated[list[Path], typer.Argument(metavar="PHOTO", help="The photos.", show_default=False)],
+    *,
+    out_dir: Annotated[Path, typer.Option("--out", "-o", help="The study folder.")] = Path("study"),
+    methods: Annotated[str, typer.Option(help="Two --resim modes to compare, comma-separated.")] = "full,off",
+    shot: dict,
+) -> None:
+    _setup_logging(False)
+    try:
+        from dataclasses import replace
+
+        from .evaluate.study import make_study
+        from .export import write_shot
+        from .pipeline import compose
+
+        modes = [m.strip() for m in methods.split(",")]
+        if len(modes) != 2 or len(set(modes)) != 2 or not set(modes) <= set(STUDY_METHODS):
+            raise InputError(f"--methods must be two of {', '.join(STUDY_METHODS)}, got {methods!r}")
+        clips = []
+        for photo in photos:
+            cfg, photo = build_config(shot, photo)
+            pair = []
+            for mode in modes:
+                result = compose(photo, replace(cfg, resim=mode))
+                folder = write_shot(result, out_dir / "renders" / mode)
+                pair.append(folder / f"{result.stem}.mp4")
+                err.print(f"  [green]✓[/] {photo.name} {STUDY_METHODS[mode]}")
+            clips.append((photo.name, *pair))
+        page = make_study(clips, out_dir, methods=tuple(STUDY_METHODS[m] for m in modes), seed=shot["seed"] or 0)
+    except typer.BadParameter:
+        raise
+    except (Exception, KeyboardInterrupt) as exc:  # noqa: BLE001 - the boundary
+        if isinstance(exc, KeyboardInterrupt):
+            err.print("[bold red]interrupted[/]")
+            raise typer.Exit(130)
+        _fail(exc)
+        return
+    err.print(f"[bold green]done[/] open {page} in a browser; send voters the folder without key.json")
+
+
+@study_app.command("score", help="Preference rates and exact binomial p-values from a votes CSV and the study's key.")
+def study_score_cmd(
+    votes: Annotated[list[Path], typer.Argument(metavar="VOTES.csv", help="One or more downloaded votes files.", show_default=False)],
+    *,
+    key: Annotated[Path, typer.Option(help="The study's key.json.")] = Path("study/key.json"),
+    as_json: Annotated[bool, typer.Option("--json", help="Print the numbers as JSON.")] = False,
+) -> None:
+    _setup_logging(False)
+    try:
+        from .evaluate.study import format_score, score_study
+
+        result = score_study(votes, key)
+    except Exception as exc:  # noqa: BLE001 - the boundary
+        _fail(exc)
+        return
+    if as_json:
+        out.print_json(json.dumps(result))
+    else:
+        out.print(format_score(result))
+
+
+@app.command("depth", help="Estimate each photo's depth: OUT/<stem>_depth.npy (metres), <stem>_depth.png (16-bit "
+                           "millimetres, feed it back with --depth) and <stem>_depth_preview.png.")
+def depth_cmd(
+    photos: Annotated[list[Path], typer.Argument(metavar="PHOTO", help="The photos.", show_default=False)],
+    *,
+    out_dir: Annotated[Path, typer.Option("--out", "-o", help="Output folder.")] = Path("depth"),
+    depth_backend: Annotated[str, typer.Option(help="auto, learned, prior or hf.")] = "auto",
+    depth_model: Annotated[Optional[str], typer.Option(help="Model for the hf backend.")] = None,
+    fov: Annotated[Optional[float], typer.Option(help="Horizontal field of view in degrees [default: EXIF, else 60].")] = None,
+) -> None:
+    _setup_logging(False)
+    try:
+        from .config import CameraSettings, DepthSettings, ShotConfig
+        from .export import write_depth_maps
+        from .pipeline import estimate_depth
+
+        cfg = ShotConfig(depth=DepthSettings(backend=depth_backend, model=depth_model),
+                         camera=CameraSettings(fov=fov) if fov is not None else CameraSettings())
+        for photo in photos:
+            loaded, depth = estimate_depth(photo, cfg)
+            paths = write_depth_maps(depth.z, out_dir, Path(photo).stem)
+            err.print(f"  [green]✓[/] {photo} ({depth.source}) -> {', '.join(p.name for p in paths)}")
+    except (Exception, KeyboardInterrupt) as exc:  # noqa: BLE001 - the boundary
+        if isinstance(exc, KeyboardInterrupt):
+            err.print("[bold red]interrupted[/]")
+            raise typer.Exit(130)
+        _fail(exc)
+        return
+
+
 @app.command("version", help="Print the version.")
 def version_cmd() -> None:
     out.print(f"bouncecomp {__version__}")

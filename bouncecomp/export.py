@@ -608,3 +608,27 @@ def _replace_dir(tmp: Path, final: Path) -> None:
         os.rename(tmp, final)
     # mkdtemp makes the folder private; outputs should be as readable as any other file.
     os.chmod(final, 0o755)
+
+
+# ---------------------------------------------------------------------------
+# Depth maps alone (`bouncecomp depth`)
+# ---------------------------------------------------------------------------
+def write_depth_maps(z: np.ndarray, out_dir: str | Path, stem: str) -> list[Path]:
+    """``<stem>_depth.npy`` (float32 metres), ``<stem>_depth.png`` (uint16 millimetres, what ``--depth``
+    reads back with its default scale) and ``<stem>_depth_preview.png`` (colour, near = warm).
+
+    Each file is written to a temporary name first and renamed, so none is ever half-written.
+    """
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    z = np.asarray(z, dtype=np.float32)
+    mm = np.clip(np.round(np.nan_to_num(z, nan=0.0) * 1000.0), 0, 65535).astype(np.uint16)
+    paths = [out_dir / f"{stem}_depth.npy", out_dir / f"{stem}_depth.png", out_dir / f"{stem}_depth_preview.png"]
+    tmp = [p.with_name(f".{p.name}.tmp{p.suffix}") for p in paths]
+    with open(tmp[0], "wb") as fh:
+        np.save(fh, z)
+    _write_png(tmp[1], mm)
+    _write_png(tmp[2], _depth_preview(z))
+    for t, p in zip(tmp, paths):
+        t.replace(p)
+    return paths

@@ -145,6 +145,16 @@ def _resimulate(cfg: ShotConfig, rgb, Kw: Intrinsics, depth: DepthMap, geo: Scen
     return corrected, geo1, depth1, info
 
 
+def estimate_depth(photo: str | Path | Photo, config: Optional[ShotConfig] = None) -> tuple[Photo, DepthMap]:
+    """The depth stage alone, at the photo's full size (``bouncecomp depth``)."""
+    cfg = config or ShotConfig()
+    if not isinstance(photo, Photo):
+        photo = load_photo(photo)
+    K = photo_intrinsics(photo.width, photo.height, photo.focal_35mm, cfg.camera)
+    backend = get_backend(replace(cfg.depth, backend=resolve_name(cfg.depth.backend)))
+    return photo, backend.estimate(photo.rgb, K, cfg.camera)
+
+
 def compose(photo: str | Path | Photo, config: Optional[ShotConfig] = None, *,
             on_stage: Optional[StageCallback] = None, render: bool = True) -> Shot:
     """Run every stage of one shot in memory and return the Shot.

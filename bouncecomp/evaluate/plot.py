@@ -55,3 +55,30 @@ def line_plot(series: dict[str, tuple[list[float], list[float]]], path: str | Pa
     path = Path(path)
     img.save(path)
     return path
+
+
+def bar_plot(bars: dict[str, tuple], path: str | Path, *, title: str = "", size: tuple[int, int] = (800, 420)) -> Path:
+    """Horizontal bars, one per name: ``name -> (value, low, high)`` (low/high None for no interval)."""
+    W, H = size
+    left, right, top = 170, 90, 40
+    img = Image.new("RGB", size, "white")
+    d = ImageDraw.Draw(img)
+    d.text((10, 10), title, fill=(0, 0, 0))
+    items = [(k, v) for k, v in bars.items() if v[0] is not None and np.isfinite(v[0])]
+    hi_all = max([max(v[0], v[2] if v[2] is not None else v[0]) for _, v in items] + [1e-12])
+    row = (H - top - 20) / max(len(items), 1)
+    for i, (name, (value, lo, hi)) in enumerate(items):
+        y = top + i * row
+        x1 = left + value / hi_all * (W - left - right)
+        d.rectangle([left, y + 3, max(left + 1, x1), y + row - 3], fill=_COLOURS[i % len(_COLOURS)])
+        if lo is not None and hi is not None:
+            a, b = (left + v / hi_all * (W - left - right) for v in (lo, hi))
+            cy = y + row / 2
+            d.line([(a, cy), (b, cy)], fill=(0, 0, 0), width=2)
+            d.line([(a, cy - 4), (a, cy + 4)], fill=(0, 0, 0))
+            d.line([(b, cy - 4), (b, cy + 4)], fill=(0, 0, 0))
+        d.text((10, y + row / 2 - 6), name, fill=(0, 0, 0))
+        d.text((W - right + 5, y + row / 2 - 6), f"{value:.3g}", fill=(0, 0, 0))
+    path = Path(path)
+    img.save(path)
+    return path

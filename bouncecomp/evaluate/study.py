@@ -96,13 +96,15 @@ def _tally(choices: list[str], methods: list[str]) -> dict:
             "p_value": binomial_p_two_sided(counts[methods[0]], n)}
 
 
-def score_study(votes_csv: Path, key_json: Path) -> dict:
+def score_study(votes_csv: Path | list[Path], key_json: Path) -> dict:
     """Count which method each vote chose, overall and per photo, with exact binomial p-values.
 
-    A voter who answered the same pair twice counts once (their last answer).
+    ``votes_csv``: one downloaded votes file or several (one per voter). A voter who
+    answered the same pair twice counts once (their last answer).
     """
-    votes_csv, key_json = Path(votes_csv), Path(key_json)
-    for f in (votes_csv, key_json):
+    files = [Path(f) for f in votes_csv] if isinstance(votes_csv, (list, tuple)) else [Path(votes_csv)]
+    key_json = Path(key_json)
+    for f in (*files, key_json):
         if not f.is_file():
             raise InputError("file not found", path=f)
     try:
@@ -112,6 +114,19 @@ def score_study(votes_csv: Path, key_json: Path) -> dict:
         raise InputError(f"not a study key (want 'methods' and 'pairs'): {exc}", path=key_json) from None
 
     answers: dict[tuple[str, str], str] = {}
+    for votes_csv in files:
+        _read_votes(votes_csv, key_json, pairs, answers)
+
+    by_photo: dict[str, list[str]] = {}
+    for (_, pair), method in answers.items():
+        by_photo.setdefault(pairs[pair]["photo"], []).append(method)
+    return {"methods": methods,
+            "voters": len({voter for voter, _ in answers}),
+            "overall": _tally(list(answers.values()), methods),
+            "per_photo": {photo: _tally(ch, methods) for photo, ch in sorted(by_photo.items())}}
+
+
+def _read_votes(votes_csv: Path, key_json: Path, pairs: dict, answers: dict) -> None:
     with open(votes_csv, newline="", encoding="utf-8-sig") as fh:
         reader = csv.DictReader(fh)
         missing = [c for c in ("voter", "pair", "choice") if c not in (reader.fieldnames or [])]
@@ -126,14 +141,6 @@ def score_study(votes_csv: Path, key_json: Path) -> dict:
                 raise InputError(f"line {line}: choice must be left or right, got {row['choice']!r}",
                                  path=votes_csv)
             answers[((row["voter"] or "").strip(), pair)] = pairs[pair][choice]
-
-    by_photo: dict[str, list[str]] = {}
-    for (_, pair), method in answers.items():
-        by_photo.setdefault(pairs[pair]["photo"], []).append(method)
-    return {"methods": methods,
-            "voters": len({voter for voter, _ in answers}),
-            "overall": _tally(list(answers.values()), methods),
-            "per_photo": {photo: _tally(ch, methods) for photo, ch in sorted(by_photo.items())}}
 
 
 def format_score(result: dict) -> str:

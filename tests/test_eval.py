@@ -1,0 +1,111 @@
+"""`bouncecomp eval` end to end on a tiny generated, annotated split with tiny trained networks."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+from typer.testing import CliRunner
+
+from bouncecomp.cli import app
+
+
+@pytest.fixture(scope="module")
+def tiny_world(tmp_path_factory, gl):
+    """A 20-sample paper-config data set, annotated with a tiny depth network, and tiny G, H and baselines
+    trained on it, in a models folder of their own (BOUNCECOMP_MODELS, so spawned workers see it too)."""
+    from bouncecomp.config import MODELS_ENV
+    from bouncecomp.depth.net import DepthNet, DepthNetConfig
+    from bouncecomp.depth.train import save_weights
+    from bouncecomp.resim import resimulate
+    from bouncecomp.synth import dataset
+
+    root = tmp_path_factory.mktemp("eval")
+    models = root / "models"
+    models.mkdir()
+    mp = pytest.MonkeyPatch()
+    mp.setenv(MODELS_ENV, str(models))
+    torch.manual_seed(0)
+    save_weights(DepthNet(DepthNetConfig(widths=(8, 8, 16, 16, 32), decoder_width=8, input_long_side=64)),
+                 models / "depth_net.safetensors", {"data": "test"})
+    data = root / "set"
+    dataset.generate(data, n=20, config="paper", seed=3, workers=1, shard_size=10)
+    cli = CliRunner()
+    r = cli.invoke(app, ["train", "resim", "--data", str(data), "--work", str(root / "w"), "--out", str(models),
+                         "--epochs", "2"])
+    assert r.exit_code == 2 and "annotate" in r.output and "Traceback" not in r.output  # says what to run first
+    dataset.annotate(data, depth_backend="learned", workers=1)
+    r = cli.invoke(app, ["train", "resim", "--data", str(data), "--work", str(root / "w"), "--out", str(models),
+                         "--epochs", "3", "--batch-size", "4", "--baselines"])
+    assert r.exit_code == 0, r.output
+    resimulate.load_models.cache_clear()
+    yield {"root": root, "data": data, "models": models}
+    resimulate.load_models.cache_clear()
+    mp.undo()
+
+
+def test_train_resim_writes_weights_the_pipeline_loads(tiny_world):
+    from bouncecomp.resim import resimulate
+    from bouncecomp.resim.nets import DEPTH_STATS, T
+    from bouncecomp.resim.train import resim_split
+
+    split = resim_split([tiny_world["data"]], "train")
+    assert split.image.shape[1] == 32 and split.x0.shape[1:] == (T, 3) and split.depth_stats.shape[1] == DEPTH_STATS
+    assert (split.z_range[:, 0] < split.z_range[:, 1]).all()
+    card = json.loads((tiny_world["models"] / "resim.json").read_text())
+    assert card["reproduce"].startswith("bouncecomp train resim --data") and card["training"]["epochs_run"] == 3
+    assert card["config"]["image_size"] == 32
+    for name in ("G", "H", "regression2d", "regression3d"):
+        assert (tiny_world["models"] / f"resim_{name}.safetensors").is_file()
+    assert not (tiny_world["models"] / "resim_D.safetensors").exists()  # training only
+    m = resimulate.load_models()
+    x = resimulate.update_trajectory(m, split.image[0], split.x0[0], 0.0)
+    assert x.shape == (T, 3) and np.isfinite(x).all()
+
+
+def test_eval_runs_every_row_and_writes_the_table(tiny_world):
+    from bouncecomp.evaluate.table1 import GROUND_TRUTH, METHODS
+
+    out = tiny_world["root"] / "results"
+    r = CliRunner().invoke(app, ["eval", "--data", str(tiny_world["data"]), "--split", "test", "--out", str(out),
+                                 "--n-boot", "200"])
+    assert r.exit_code == 0, r.output
+    table = json.loads((out / "table1.json").read_text())
+    assert [row["method"] for row in table["rows"]] == list(METHODS)
+    assert table["n"] >= 1 and table["split"] == "test"
+    rows = {row["method"]: row for row in table["rows"]}
+    for m in METHODS:
+        assert rows[m]["l2_2d"] is not None and rows[m]["l2_2d"] >= 0
+        if m != "2D regression":
+            lo, hi = rows[m]["ci"]["l2_3d"]
+            assert lo <= rows[m]["l2_3d"] <= hi
+            assert rows[m]["perceptual"] >= 0 and rows[m]["first_bounce"] >= 0
+    assert rows["2D regression"]["l2_3d"] is None  # N/A, as in the paper
+    # Ground truth scores zero on every plausibility measure.
+    gt = table["ground_truth"]["plausibility"]
+    assert table["ground_truth"]["method"] == GROUND_TRUTH
+    assert gt["penetration"]["rate"] == 0 and gt["midair"]["midair"] == 0
+    assert gt["outside_room"]["rate"] == 0 and gt["speed_gain"]["rate"] == 0
+    md = (out / "table1.md").read_text()
+    assert "| Ours |" in md and "DepthEq + fwdS." in md and "Ground truth" in md
+    for png in ("table1_l2_3d.png", "table1_l2_2d.png", "plausibility_penetration.png"):
+        assert (out / png).stat().st_size > 1000
+
+
+def test_eval_without_an_annotation_is_one_clear_line(tmp_path):
+    r = CliRunner().invoke(app, ["eval", "--data", str(tmp_path), "--out", str(tmp_path / "r")])
+    assert r.exit_code == 2 and "Traceback" not in r.output and str(tmp_path) in r.output
+
+
+def test_draw_ball_is_hidden_behind_nearer_surfaces():
+    from bouncecomp.camera import Intrinsics
+    from bouncecomp.evaluate.table1 import draw_ball
+
+    K = Intrinsics.from_fov(80, 60, 60.0)
+    rgb = np.full((60, 80, 3), 100, np.uint8)
+    far = np.full((60, 80), 5.0, np.float32)
+    seen = draw_ball(rgb, far, K, np.array([0.0, 0.0, 2.0]), 0.1)
+    assert np.abs(seen.astype(int) - 100).sum() > 0 and (seen[0, 0] == 100).all()
+    near = np.full((60, 80), 1.0, np.float32)  # a wall in front of the ball
+    np.testing.assert_array_equal(draw_ball(rgb, near, K, np.array([0.0, 0.0, 2.0]), 0.1), rgb)
