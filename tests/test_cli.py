@@ -267,3 +267,20 @@ def test_resim_without_shipped_networks_fails_clearly(photo, tmp_path):
 def test_variants_need_the_trajectory_network(photo, tmp_path):
     r = _run(photo, "--out", tmp_path / "out", "--variants", "3", *FAST)
     assert r.exit_code == 2 and "--resim full or traj" in r.output
+
+
+def test_depth_command_writes_metres_millimetres_and_a_preview(tmp_path):
+    from bouncecomp.depth.file import load_depth_file
+
+    photo = tmp_path / "hall.png"
+    Image.fromarray(np.random.default_rng(0).integers(0, 255, (90, 160, 3), dtype=np.uint8)).save(photo)
+    r = CliRunner().invoke(app, ["depth", str(photo), "--out", str(tmp_path / "d"), "--depth-backend", "prior"])
+    assert r.exit_code == 0, r.output
+    z = np.load(tmp_path / "d" / "hall_depth.npy")
+    assert z.shape == (90, 160) and z.dtype == np.float32 and (z > 0).all()
+    back, valid = load_depth_file(tmp_path / "d" / "hall_depth.png", 0.001)  # what --depth reads
+    np.testing.assert_allclose(back[valid], z[valid], atol=6e-4)
+    assert (tmp_path / "d" / "hall_depth_preview.png").is_file()
+    assert not list((tmp_path / "d").glob(".*tmp*"))
+    r = CliRunner().invoke(app, ["depth", str(tmp_path / "nope.jpg"), "--out", str(tmp_path / "d")])
+    assert r.exit_code == 2 and "nope.jpg" in r.output and "Traceback" not in r.output

@@ -175,3 +175,27 @@ def test_cli_variants_write_distinct_clips(tiny_models, tmp_path):
     assert a["resim"]["mode"] == "traj"
     assert [f["position"] for f in a["frames"]] != [f["position"] for f in b["frames"]]
 
+
+
+def test_cli_study_make_renders_both_methods_blind(tiny_models, tmp_path):
+    """`study make`: each photo rendered with two --resim modes, one blind page, the key says which is which."""
+    import json
+
+    from typer.testing import CliRunner
+
+    from bouncecomp.cli import app
+
+    photo = _photo(tmp_path)
+    out = tmp_path / "study"
+    r = CliRunner().invoke(app, ["study", "make", str(photo), "--out", str(out), "--methods", "full,off",
+                                 "--duration", "0.5", "--fps", "10", "--no-frames"])
+    assert r.exit_code == 0, r.output
+    key = json.loads((out / "key.json").read_text())
+    assert sorted(key["methods"]) == ["Depth + fwdS.", "Ours"]
+    (pair,) = key["pairs"].values()
+    assert pair["photo"] == "room.png" and {pair["left"], pair["right"]} == {"Ours", "Depth + fwdS."}
+    html = (out / "index.html").read_text()
+    assert "Ours" not in html and "fwdS" not in html  # blind
+    assert len(list((out / "clips").glob("pair*"))) == 2
+    r = CliRunner().invoke(app, ["study", "make", str(photo), "--out", str(out), "--methods", "full,full"])
+    assert r.exit_code == 2 and "--methods" in r.output

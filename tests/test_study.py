@@ -253,3 +253,20 @@ def test_webm_and_gif_pairs_play(tmp_path):
             page.wait_for(ok, timeout=10)
             page.evaluate("document.getElementById('pick-right').click()")
         assert [v["pair"] for v in page.evaluate("window.votes")] == ["pair01", "pair02"]
+
+
+def test_cli_study_score_reads_several_vote_files(tmp_path):
+    from typer.testing import CliRunner
+
+    from bouncecomp.cli import app
+
+    key = write_key(tmp_path / "key.json", {"pair01": {"photo": "hall", "left": "ours", "right": "baseline"}})
+    a = write_votes(tmp_path / "a.csv", [("ann", "pair01", "left", 500)])
+    b = write_votes(tmp_path / "b.csv", [("bob", "pair01", "left", 400), ("cy", "pair01", "right", 300)])
+    r = CliRunner().invoke(app, ["study", "score", str(a), str(b), "--key", str(key), "--json"])
+    assert r.exit_code == 0, r.output
+    result = json.loads(r.output)
+    assert result["voters"] == 3 and result["overall"]["counts"] == {"ours": 2, "baseline": 1}
+    r = CliRunner().invoke(app, ["study", "score", str(tmp_path / "missing.csv"), "--key", str(key)])
+    assert r.exit_code == 2 and "missing.csv" in r.output and "Traceback" not in r.output
+
