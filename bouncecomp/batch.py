@@ -551,6 +551,14 @@ class _LocalWorker:
         self.process.start()
         child.close()  # only the worker holds its end: when it dies, recv() here ends with EOFError
         self.job: Optional[Job] = None
+        self.shots = 0
+
+
+RECYCLE_AFTER = 100
+"""Shots a local worker renders before a fresh process takes its place: pybullet keeps ~400 B per
+triangle of every scene mesh it was given, even after disconnecting (~15 MB per 40k-triangle shot),
+so a long-lived worker would grow by gigabytes over a studio's folder. The restart costs a
+second or two of start-up per hundred shots."""
 
 
 class LocalExecutor:
@@ -614,6 +622,9 @@ class LocalExecutor:
                 except (EOFError, OSError):
                     result = None
                 if result is not None:
+                    w.shots += 1
+                    if w.shots >= RECYCLE_AFTER and queue:
+                        self._retire(i)
                     yield _outcome(job, result, w.id)
                     continue
                 w.process.join(5)
@@ -621,6 +632,16 @@ class LocalExecutor:
                                worker=w.id)
                 self._replace(i)
                 yield died
+
+    def _retire(self, i: int) -> None:
+        """Ask the idle worker in slot ``i`` to stop, and start a fresh one there (see RECYCLE_AFTER)."""
+        w = self._workers[i]
+        with contextlib.suppress(OSError):
+            w.conn.send(None)
+        w.process.join(10)
+        if w.process.is_alive():
+            w.process.terminate()
+        self._replace(i)
 
     def _replace(self, i: int) -> None:
         """A fresh process in slot ``i`` for one that died (it pays the model and renderer start-up again)."""

@@ -443,3 +443,27 @@ def test_ctrl_c_then_kill_9_then_resume(tmp_path):
     assert not [p.name for p in out.iterdir() if p.name.startswith(".") and p.name != batch.LOCK_NAME]
     assert tree(out) == tree(reference)
 
+
+
+def test_workers_are_recycled_and_the_outputs_do_not_change(tmp_path, monkeypatch):
+    """A fresh process takes over after RECYCLE_AFTER shots (pybullet's mesh memory is never given back)."""
+    photo_folder(tmp_path / "in", 3)
+    cfg = ShotConfig(physics=update(ShotConfig().physics, duration=0.5),
+                     export=update(ShotConfig().export, fps=10, video=False))
+    plain = batch.run_batch(batch.plan_batch([tmp_path / "in"], [cfg], tmp_path / "a"), batch.LocalExecutor(1))
+    monkeypatch.setattr(batch, "RECYCLE_AFTER", 1)
+    pids = []
+    ex = batch.LocalExecutor(1)
+    real = ex._replace
+
+    def spy(i):
+        pids.append(ex._workers[i].process.pid)
+        real(i)
+
+    monkeypatch.setattr(ex, "_replace", spy)
+    recycled = batch.run_batch(batch.plan_batch([tmp_path / "in"], [cfg], tmp_path / "b"), ex)
+    assert len(plain.done) == len(recycled.done) == 3
+    assert len(pids) == 2 and len(set(pids)) == 2  # after shots 1 and 2; none after the last
+    for name in shot_folders(tmp_path / "a"):
+        for f in sorted((tmp_path / "a" / name / "comp").glob("*.png")):
+            assert f.read_bytes() == (tmp_path / "b" / name / "comp" / f.name).read_bytes()

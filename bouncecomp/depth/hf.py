@@ -23,6 +23,7 @@ Metres, by one of two rules:
 from __future__ import annotations
 
 import inspect
+from functools import lru_cache
 
 import numpy as np
 
@@ -132,4 +133,11 @@ def make_hf_backend(settings: DepthSettings) -> HFDepth:
         import transformers  # noqa: F401
     except ImportError:
         raise BackendUnavailable("the hf depth backend", "pip install 'bouncecomp[hf]'") from None
-    return HFDepth(settings.model)
+    return _loaded(settings.model)
+
+
+@lru_cache(maxsize=2)
+def _loaded(model: str) -> HFDepth:
+    # Loaded once per process and reused for every photo (batch workers included); a failed load
+    # raises and is not cached.
+    return HFDepth(model)
