@@ -401,6 +401,10 @@ def _annotate_shard(job: dict, tick) -> bytes:
     from ..physics import Launch, simulate
 
     cfg = config_from_dict(job["config"])
+    if job["backend"] in ("learned", "hf"):
+        import torch
+
+        torch.set_num_threads(1)  # one worker process per core is the parallelism; more threads only contend
     key = ("backend", job["backend"], job["model"])
     if key not in _worker_cache:
         _worker_cache[key] = get_backend(DepthSettings(backend=job["backend"], model=job["model"]))
