@@ -120,9 +120,11 @@ def _simulate_on(z, valid, K, cfg: ShotConfig, launch, seed: int, states: int, h
     return traj.resample(hz, (states - 1) / hz).position[:states]
 
 
-def run_methods(s: dict, i: int, *, prior: np.ndarray, equalise, regressions: dict, synth_cfg) -> dict:
+def run_methods(s: dict, i: int, *, prior: np.ndarray, equalise, regressions: dict, synth_cfg,
+                only: Optional[set] = None) -> dict:
     """Every row's (T, 3) trajectory for sample ``i`` (``2D regression``: (T, 2) normalised pixels).
 
+    ``only`` limits the simulated rows (DepthEq + fwdS., DepNet, TrajNet, Ours) to those named.
     A method whose simulation fails on this sample gives NaN (counted, left out of its means).
     """
     import torch
@@ -151,10 +153,12 @@ def run_methods(s: dict, i: int, *, prior: np.ndarray, equalise, regressions: di
 
     z0 = s["depth0"][i].astype(np.float32)
     valid0 = s["valid0"][i]
-    try:
-        out["DepthEq + fwdS."] = _simulate_on(equalise(z0), valid0, K, cfg, launch, seed, T, hz)
-    except BouncecompError:
-        out["DepthEq + fwdS."] = nan
+    want = set(METHODS) if only is None else set(only)
+    if "DepthEq + fwdS." in want:
+        try:
+            out["DepthEq + fwdS."] = _simulate_on(equalise(z0), valid0, K, cfg, launch, seed, T, hz)
+        except BouncecompError:
+            out["DepthEq + fwdS."] = nan
 
     img = torch.as_tensor(s["encoding"][i][None].astype(np.float32))
     x0t = torch.as_tensor(x0[None].astype(np.float32))
@@ -170,6 +174,8 @@ def run_methods(s: dict, i: int, *, prior: np.ndarray, equalise, regressions: di
     sim0 = Trajectory(np.arange(T) / hz, x0, np.tile([0.0, 0.0, 0.0, 1.0], (T, 1)), np.zeros(T, bool), {})
     rgb = s["rgb"][i]
     for name, mode in (("DepNet", "depth"), ("TrajNet", "traj"), ("Ours", "full")):
+        if name not in want:
+            continue
         try:
             traj, *_ = _resimulate(replace(cfg, resim=mode), rgb, K, depth, geo0, launch, sim0)
             out[name] = network_states(traj)
