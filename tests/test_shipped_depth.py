@@ -53,7 +53,8 @@ def test_real_nyu_numbers_match_the_card():
         assert ours[kind]["absrel"] == pytest.approx(card["learned"][kind]["absrel"], abs=2e-3)
         assert ours[kind]["delta1"] == pytest.approx(card["learned"][kind]["delta1"], abs=2e-3)
         assert prior[kind]["absrel"] == pytest.approx(card["prior"][kind]["absrel"], abs=2e-3)
-    # Where it stands today (the card and README say so): metrically closer than the prior
-    # (AbsRel and RMSE without scaling), but not yet better in shape (median-scaled, delta1).
-    assert ours["unscaled"]["absrel"] < prior["unscaled"]["absrel"]
-    assert ours["unscaled"]["rmse"] < prior["unscaled"]["rmse"]
+    # Where it stands today (the card and README say so): better than the prior on AbsRel and RMSE,
+    # unscaled and median-scaled; not yet on delta < 1.25.
+    for kind in ("unscaled", "median_scaled"):
+        assert ours[kind]["absrel"] < prior[kind]["absrel"]
+        assert ours[kind]["rmse"] < prior[kind]["rmse"]
