@@ -533,7 +533,8 @@ def test_compose_estimates_the_light_once_and_renders_ball_and_shadow_per_frame(
     np.save(tmp_path / "depth.npy", z)
     Image.fromarray(golden_plate(K, z)).save(tmp_path / "room.png")
     base = ShotConfig(ball=load_ball("tennis"), depth=DepthSettings(backend="file", path=str(tmp_path / "depth.npy")),
-                      physics=PhysicsSettings(duration=1.0), export=ExportSettings(fps=15))
+                      physics=PhysicsSettings(duration=1.0), export=ExportSettings(fps=15),
+                      resim="off")  # the look of the render, not the networks' correction
     shot = compose(tmp_path / "room.png", base)
     n = len(shot.frames)
     assert len(shot.ball) == len(shot.shadow) == n
