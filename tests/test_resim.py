@@ -76,6 +76,13 @@ def test_tiny_training_lowers_g_l2_and_h_loss_and_resumes(tmp_path):
     assert (tmp_path / "resim_log.csv").is_file() and (tmp_path / "resim_l2.png").is_file()
     nets2, hist2 = train(data, val, tmp_path, s)  # finished: resumes at the end, trains nothing
     assert hist2 == hist
+    # The networks returned are those of the epoch with the lowest validation L2 of G, also after resuming.
+    from bouncecomp.resim.train import validate
+
+    best = min(hist, key=lambda h: h["val_g_l2"])
+    assert [h["epoch"] for h in hist if h["kept"]] == [best["epoch"]]
+    for n in (nets, nets2):
+        assert validate(n, val.tensors("cpu"))["g_l2"] == pytest.approx(best["val_g_l2"], rel=1e-5)
 
 
 @pytest.fixture

@@ -68,6 +68,9 @@ class ResimTrainSettings:
     device: str = "auto"
     baselines: bool = False
     """Also train the 2D and 3D regression baselines with the same budget."""
+    keep: str = "best"
+    """Which networks ``train`` returns: "best" (those of the epoch with the lowest validation L2 of G;
+    past epoch 200 only the adversarial loss drives G and nothing anchors it to the truth) or "last"."""
     net: ResimConfig = ResimConfig()
 
 
@@ -106,6 +109,7 @@ def train(train_data: ResimData, val_data: ResimData, work_dir: str | Path,
     opts = {k: torch.optim.Adam(v.parameters(), lr=settings.lr, betas=settings.betas) for k, v in nets.items()}
     history: list[dict] = []
     start = 0
+    best: dict = {"epoch": 0, "val_g_l2": float("inf"), "nets": {}}
     ckpt = work / CHECKPOINT
     if ckpt.is_file():
         state = torch.load(ckpt, map_location=dev, weights_only=True)
@@ -115,6 +119,8 @@ def train(train_data: ResimData, val_data: ResimData, work_dir: str | Path,
             nets[k].load_state_dict(state["nets"][k])
             opts[k].load_state_dict(state["opts"][k])
         start, history = int(state["epoch"]), json.loads(state["history"])
+        best = {"epoch": int(state["best_epoch"]), "val_g_l2": float(state["best_val_g_l2"]),
+                "nets": state["best_nets"]}
         log.info("resuming re-simulation training at epoch %d", start)
     tr, va = train_data.tensors(dev), val_data.tensors(dev)
     for epoch in range(start, settings.epochs):
@@ -129,11 +135,19 @@ def train(train_data: ResimData, val_data: ResimData, work_dir: str | Path,
         row = {"epoch": epoch + 1, "l2_weight": w, **{k: float(np.mean(v)) for k, v in sums.items()},
                **{f"val_{k}": v for k, v in validate(nets, va).items()}, "seconds": time.time() - t0}
         history.append(row)
+        if row["val_g_l2"] < best["val_g_l2"]:
+            best = {"epoch": epoch + 1, "val_g_l2": row["val_g_l2"],
+                    "nets": {k: {n: t.detach().clone() for n, t in v.state_dict().items()} for k, v in nets.items()}}
         if (epoch + 1) % 10 == 0 or epoch + 1 == settings.epochs:
-            _save_checkpoint(ckpt, nets, opts, epoch + 1, history, cfg)
+            _save_checkpoint(ckpt, nets, opts, epoch + 1, history, cfg, best)
             _write_log(work, history)
         if on_epoch:
             on_epoch(row)
+    if settings.keep == "best" and best["nets"]:
+        for k, v in nets.items():
+            v.load_state_dict(best["nets"][k])
+    for h in history:
+        h["kept"] = settings.keep == "best" and h["epoch"] == best["epoch"]
     return nets, history
 
 
@@ -200,11 +214,12 @@ def validate(nets, v: dict[str, torch.Tensor]) -> dict[str, float]:
     return out
 
 
-def _save_checkpoint(path: Path, nets, opts, epoch: int, history, cfg: ResimConfig) -> None:
+def _save_checkpoint(path: Path, nets, opts, epoch: int, history, cfg: ResimConfig, best: dict) -> None:
     tmp = path.with_suffix(".tmp")
     torch.save({"nets": {k: n.state_dict() for k, n in nets.items()},
                 "opts": {k: o.state_dict() for k, o in opts.items()},
-                "epoch": epoch, "history": json.dumps(history), "config": cfg.to_dict()}, tmp)
+                "epoch": epoch, "history": json.dumps(history), "config": cfg.to_dict(),
+                "best_epoch": best["epoch"], "best_val_g_l2": best["val_g_l2"], "best_nets": best["nets"]}, tmp)
     tmp.replace(path)
 
 
@@ -301,7 +316,8 @@ def train_from_dataset(folders, *, work_dir: str | Path, out: str | Path,
 
         settings = replace(settings, net=replace(cfg, image_size=int(tr.image.shape[1])))
     nets, history = train(tr, va, work_dir, settings, on_epoch=on_epoch)
-    last = history[-1]
+    kept = next((h for h in history if h.get("kept")), history[-1])
+    last = kept
     card = {
         "name": "resim",
         "what": "the re-simulation networks of the paper: G (trajectory update, with noise z) and H (depth "
@@ -319,7 +335,11 @@ def train_from_dataset(folders, *, work_dir: str | Path, out: str | Path,
                      "seconds_per_epoch": round(float(np.mean([h["seconds"] for h in history])), 3),
                      "losses": "equation 4 (adversarial) + 100 x L2 weighted 1 - 0.005 epoch (zero from 200); "
                                "H: L2 on (Z_min, Z_max)"},
-        "final": {k: (round(v, 6) if isinstance(v, float) else v) for k, v in last.items()},
+        "kept": {"rule": settings.keep, "epoch": kept["epoch"],
+                 "note": "the shipped networks are those of this epoch (lowest validation L2 of G)"
+                 if settings.keep == "best" else "the networks of the last epoch"},
+        "final": {k: (round(v, 6) if isinstance(v, float) else v) for k, v in history[-1].items()},
+        "at_kept_epoch": {k: (round(v, 6) if isinstance(v, float) else v) for k, v in kept.items()},
         "validation": {"l2_3d_G": last["val_g_l2"], "l2_3d_uncorrected": last["val_x0_l2"],
                        "h_loss": last["val_h_loss"],
                        "note": "mean over time of the squared 3D distance (m^2) to the ground truth, z = 0"},
