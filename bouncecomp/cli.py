@@ -4,6 +4,7 @@ Exit codes: 0 done, 1 shot failed, 2 bad input or usage.
 """
 from __future__ import annotations
 
+import contextlib
 import functools
 import inspect
 import json
@@ -79,6 +80,21 @@ def _fail(exc: Exception) -> None:
     err.print(f"[bold red]shot failed:[/] {type(exc).__name__}: {exc} "
               "(set BOUNCECOMP_TRACEBACK=1 to see where)")
     raise typer.Exit(EXIT_SHOT_FAILED)
+
+
+@contextlib.contextmanager
+def _boundary(interrupted: str = ""):
+    """The edge of a command: a failure becomes one line and its exit code (no traceback for a
+    user's mistake), Ctrl-C exits 130 saying what was kept."""
+    try:
+        yield
+    except (typer.BadParameter, typer.Exit):
+        raise
+    except KeyboardInterrupt:
+        err.print("[bold red]interrupted[/]" + (f": {interrupted}" if interrupted else ""))
+        raise typer.Exit(130) from None
+    except Exception as exc:  # noqa: BLE001 - the boundary
+        _fail(exc)
 
 
 def _shot_options(
@@ -208,7 +224,7 @@ def render_cmd(
     shot: dict,
 ) -> None:
     _setup_logging(quiet or as_json)
-    try:
+    with _boundary("nothing was written"):
         from .export import write_shot
         from .pipeline import compose
 
@@ -228,14 +244,6 @@ def render_cmd(
             name = f"{result.stem}_v{k}" if shot["variants"] > 1 else None
             folders.append(write_shot(result, out_dir, name=name))
         folder = folders[0]
-    except typer.BadParameter:
-        raise
-    except (Exception, KeyboardInterrupt) as exc:  # noqa: BLE001 - the boundary
-        if isinstance(exc, KeyboardInterrupt):
-            err.print("[bold red]interrupted:[/] nothing was written")
-            raise typer.Exit(130)
-        _fail(exc)
-        return
     summary = {
         "photo": str(photo), "output": str(folder), "outputs": [str(f) for f in folders], "frames": len(result.frames), "fps": cfg.export.fps,
         "depth_backend": result.depth_backend, "intrinsics": result.intrinsics.to_dict(),
@@ -331,7 +339,7 @@ def train_depth_cmd(
     init: Annotated[Optional[Path], typer.Option(help="Start from these weights (fine-tuning) instead of at random.")] = None,
 ) -> None:
     _setup_logging(False)
-    try:
+    with _boundary("the last finished epoch is in the checkpoint; re-run to resume"):
         from .depth.train import TrainSettings, train_from_dataset
 
         settings = TrainSettings(epochs=epochs, batch_size=batch_size, lr=lr, device=device)
@@ -344,12 +352,6 @@ def train_depth_cmd(
                                     on_epoch=lambda r: err.print(
                                         f"epoch {r['epoch']:4d}  train {r['train_loss']:.4f}  val {r['val_loss']:.4f}"
                                         f"  AbsRel {r['val_absrel']:.3f}  {r['seconds']:.0f} s"))
-    except (Exception, KeyboardInterrupt) as exc:  # noqa: BLE001 - the boundary
-        if isinstance(exc, KeyboardInterrupt):
-            err.print("[bold red]interrupted:[/] the last finished epoch is in the checkpoint; re-run to resume")
-            raise typer.Exit(130)
-        _fail(exc)
-        return
     err.print(f"[bold green]done[/] {result['path']}")
     out.print_json(json.dumps(result["card"]["metrics"]))
 
@@ -368,7 +370,7 @@ def train_resim_cmd(
     models: Annotated[Path, typer.Option("--out", help="Where the weights and card go.")] = Path("models"),
 ) -> None:
     _setup_logging(False)
-    try:
+    with _boundary("the checkpoint (every 10 epochs) is kept; re-run to resume"):
         from .resim.train import ResimTrainSettings, train_from_dataset
 
         settings = ResimTrainSettings(epochs=epochs, batch_size=batch_size, lr=lr, device=device, baselines=baselines)
@@ -383,12 +385,6 @@ def train_resim_cmd(
 
         result = train_from_dataset(data, work_dir=work, out=models, settings=settings, command=command,
                                     on_epoch=report)
-    except (Exception, KeyboardInterrupt) as exc:  # noqa: BLE001 - the boundary
-        if isinstance(exc, KeyboardInterrupt):
-            err.print("[bold red]interrupted:[/] the checkpoint (every 10 epochs) is kept; re-run to resume")
-            raise typer.Exit(130)
-        _fail(exc)
-        return
     err.print("[bold green]done[/] " + ", ".join(result["paths"]))
     out.print_json(json.dumps(result["card"]["validation"]))
 
@@ -402,15 +398,16 @@ def eval_cmd(
     out_dir: Annotated[Path, typer.Option("--out", "-o", help="Where the results go.")] = Path("results"),
     limit: Annotated[Optional[int], typer.Option(help="Only the first N usable samples (a quick look).")] = None,
     n_boot: Annotated[int, typer.Option(help="Bootstrap resamples per interval.")] = 1000,
+    workers: Annotated[int, typer.Option("--workers", "-j", help="Processes scoring samples (the numbers do not depend on it).")] = 1,
     nyu: Annotated[Optional[Path], typer.Option(help="Also the real-depth comparison on these NYU RGB-D samples (rgb_*.jpg, depth_*.png).")] = None,
 ) -> None:
     _setup_logging(False)
-    try:
+    with _boundary("no results were written"):
         from rich.progress import Progress
 
         from .evaluate import table1
 
-        settings = table1.EvalSettings(split=split, limit=limit, n_boot=n_boot)
+        settings = table1.EvalSettings(split=split, limit=limit, n_boot=n_boot, workers=workers)
         with Progress(console=err, transient=True) as bar:
             task = bar.add_task(f"eval {split}", total=None)
             result = table1.evaluate(data, out_dir, settings,
@@ -419,12 +416,6 @@ def eval_cmd(
             from .evaluate import real_depth
 
             result["nyu"] = real_depth.evaluate_nyu(nyu, out_dir)
-    except (Exception, KeyboardInterrupt) as exc:  # noqa: BLE001 - the boundary
-        if isinstance(exc, KeyboardInterrupt):
-            err.print("[bold red]interrupted:[/] no results were written")
-            raise typer.Exit(130)
-        _fail(exc)
-        return
     from .evaluate import real_depth, table1
 
     out.print(table1.markdown(result))
@@ -450,7 +441,7 @@ def study_make_cmd(
     shot: dict,
 ) -> None:
     _setup_logging(False)
-    try:
+    with _boundary():
         from dataclasses import replace
 
         from .evaluate.study import make_study
@@ -471,14 +462,6 @@ def study_make_cmd(
                 err.print(f"  [green]✓[/] {photo.name} {STUDY_METHODS[mode]}")
             clips.append((photo.name, *pair))
         page = make_study(clips, out_dir, methods=tuple(STUDY_METHODS[m] for m in modes), seed=shot["seed"] or 0)
-    except typer.BadParameter:
-        raise
-    except (Exception, KeyboardInterrupt) as exc:  # noqa: BLE001 - the boundary
-        if isinstance(exc, KeyboardInterrupt):
-            err.print("[bold red]interrupted[/]")
-            raise typer.Exit(130)
-        _fail(exc)
-        return
     err.print(f"[bold green]done[/] open {page} in a browser; send voters the folder without key.json")
 
 
@@ -490,13 +473,10 @@ def study_score_cmd(
     as_json: Annotated[bool, typer.Option("--json", help="Print the numbers as JSON.")] = False,
 ) -> None:
     _setup_logging(False)
-    try:
+    with _boundary():
         from .evaluate.study import format_score, score_study
 
         result = score_study(votes, key)
-    except Exception as exc:  # noqa: BLE001 - the boundary
-        _fail(exc)
-        return
     if as_json:
         out.print_json(json.dumps(result))
     else:
@@ -514,7 +494,7 @@ def depth_cmd(
     fov: Annotated[Optional[float], typer.Option(help="Horizontal field of view in degrees [default: EXIF, else 60].")] = None,
 ) -> None:
     _setup_logging(False)
-    try:
+    with _boundary():
         from .config import CameraSettings, DepthSettings, ShotConfig
         from .export import write_depth_maps
         from .pipeline import estimate_depth
@@ -525,12 +505,6 @@ def depth_cmd(
             loaded, depth = estimate_depth(photo, cfg)
             paths = write_depth_maps(depth.z, out_dir, Path(photo).stem)
             err.print(f"  [green]✓[/] {photo} ({depth.source}) -> {', '.join(p.name for p in paths)}")
-    except (Exception, KeyboardInterrupt) as exc:  # noqa: BLE001 - the boundary
-        if isinstance(exc, KeyboardInterrupt):
-            err.print("[bold red]interrupted[/]")
-            raise typer.Exit(130)
-        _fail(exc)
-        return
 
 
 @app.command("version", help="Print the version.")
@@ -618,13 +592,8 @@ app.add_typer(dataset_app, name="dataset")
 
 def _dataset_call(fn, *args, **kwargs):
     """Run one library call at the CLI boundary: a BouncecompError is one line and its exit code."""
-    try:
+    with _boundary("finished shards are kept; run the same command again to resume"):
         return fn(*args, **kwargs)
-    except KeyboardInterrupt:
-        err.print("[bold red]interrupted:[/] finished shards are kept; run the same command again to resume")
-        raise typer.Exit(130)
-    except Exception as exc:  # noqa: BLE001 - the boundary
-        _fail(exc)
 
 
 @dataset_app.command("generate", help="Make (or resume) a data set: sharded .npz files and manifest.json in OUT. "

@@ -91,6 +91,11 @@ def test_eval_runs_every_row_and_writes_the_table(tiny_world):
     assert "| Ours |" in md and "DepthEq + fwdS." in md and "Ground truth" in md
     for png in ("table1_l2_3d.png", "table1_l2_2d.png", "plausibility_penetration.png"):
         assert (out / png).stat().st_size > 1000
+    # Two worker processes give the same numbers.
+    r = CliRunner().invoke(app, ["eval", "--data", str(tiny_world["data"]), "--split", "test", "--out",
+                                 str(tiny_world["root"] / "results2"), "--n-boot", "200", "--workers", "2"])
+    assert r.exit_code == 0, r.output
+    assert json.loads((tiny_world["root"] / "results2" / "table1.json").read_text())["rows"] == table["rows"]
 
 
 def test_eval_without_an_annotation_is_one_clear_line(tmp_path):

@@ -61,6 +61,8 @@ class EvalSettings:
     """Draw and encode every n-th state for the perceptual loss."""
     n_boot: int = 1000
     seed: int = 0
+    workers: int = 1
+    """Processes scoring samples (each on one thread)."""
 
 
 # ---------------------------------------------------------------------------
@@ -80,19 +82,6 @@ def load_split(folder: str | Path, split: str) -> dict[str, np.ndarray]:
         raise InputError(f"has no {ANNOTATION} annotation; run `bouncecomp dataset annotate {folder} "
                          f"--depth-backend {ANNOTATION}` first", path=folder)
     return load_samples(folder, split=split, annotation=ANNOTATION, fields=SAMPLE_FIELDS + ANNOT_FIELDS)
-
-
-def depth_equaliser(train: dict[str, np.ndarray], bins: int = 512) -> Callable[[np.ndarray], np.ndarray]:
-    """The monotone map that gives the training split's estimated depths the true depths' histogram."""
-    rng = np.random.default_rng(0)
-    pick = rng.choice(len(train["depth"]), size=min(len(train["depth"]), 2000), replace=False)
-    est = train["depth0"][pick].astype(np.float32)
-    gt = train["depth"][pick].astype(np.float32)
-    ok = train["valid0"][pick] & np.isfinite(est) & (est > 0)
-    q = np.linspace(0, 1, bins)
-    src = np.quantile(est[ok], q)
-    dst = np.quantile(gt[np.isfinite(gt) & (gt > 0)], q)
-    return lambda z: np.interp(z, src, dst).astype(np.float32)
 
 
 def mean_motion(train: dict[str, np.ndarray]) -> np.ndarray:
@@ -288,79 +277,146 @@ def perceptual_losses(net, rgb, depth, K, radius, trajectories: dict[str, np.nda
 # ---------------------------------------------------------------------------
 def evaluate(folder: str | Path, out: str | Path, settings: EvalSettings = EvalSettings(), *,
              progress: Optional[Callable[[int, int], None]] = None) -> dict:
-    """Run every Table 1 row on ``folder``'s split and write ``out/`` (table1.json, table1.md, plots)."""
+    """Run every Table 1 row on ``folder``'s split and write ``out/`` (table1.json, table1.md, plots).
+
+    Samples are scored independently (G's noise comes from each sample's seed), in
+    ``settings.workers`` processes; the numbers do not depend on how many.
+    """
     from .. import weights
-    from ..depth.learned import LearnedDepth, weights_path
-    from ..resim.resimulate import load_models, models_available
+    from ..resim.resimulate import models_available
     from ..synth import load_manifest
-    from ..synth.samples import config_from_dict
 
     t0 = time.time()
     folder = Path(folder)
     manifest = load_manifest(folder)
-    synth_cfg = config_from_dict(manifest["config"])
     if not models_available():
         raise InputError("the re-simulation networks are not in the models folder; train them with "
                          "`bouncecomp train resim` first", path=weights.models_dir())
-    regressions = _load_regressions()
-    if set(regressions) != {"regression2d", "regression3d"}:
+    if set(_load_regressions()) != {"regression2d", "regression3d"}:
         raise InputError("the 2D and 3D regression baselines are not in the models folder; train them with "
                          "`bouncecomp train resim --baselines`", path=weights.models_dir())
-    load_models()
-    encoder = LearnedDepth(weights_path()).net
     train = load_split(folder, "train")
-    prior, equalise = mean_motion(train), depth_equaliser(train)
+    prior, equalise = mean_motion(train), DepthEqualiser.fit(train)
     del train
     s = load_split(folder, settings.split)
     finite = np.isfinite(s["trajectory0"]).all((1, 2)) & np.isfinite(s["trajectory"]).all((1, 2))
     usable = np.flatnonzero(s["ok"] & finite)
     skipped = int(len(s["ok"]) - len(usable))
+    del s
     if settings.limit is not None:
         usable = usable[:settings.limit]
     if not len(usable):
         raise InputError(f"the {settings.split} split has no sample whose throw simulates on the estimated depth",
                          path=folder)
-    room = TrueRoom(synth_cfg, int(manifest["seed"]))
+    context = {"folder": str(folder), "split": settings.split, "prior": prior, "equalise": equalise,
+               "perceptual_every": settings.perceptual_every}
+    chunks = [usable[k:k + 10].tolist() for k in range(0, len(usable), 10)]
+    scored: dict[int, dict] = {}
+    if settings.workers <= 1:
+        _init_worker(context, threads=None)
+        for chunk in chunks:
+            scored.update(_score_chunk(chunk))
+            if progress:
+                progress(len(scored), len(usable))
+    else:
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor, as_completed
+
+        with ProcessPoolExecutor(settings.workers, mp_context=mp.get_context("spawn"), initializer=_init_worker,
+                                 initargs=(context, 1)) as pool:
+            for fut in as_completed([pool.submit(_score_chunk, c) for c in chunks]):
+                scored.update(fut.result())
+                if progress:
+                    progress(len(scored), len(usable))
     per: dict[str, dict[str, list]] = {m: {} for m in (*METHODS, GROUND_TRUTH)}
-
-    def add(method: str, key: str, value) -> None:
-        per[method].setdefault(key, []).append(value)
-
-    for n_done, i in enumerate(usable):
-        K = _sample_intrinsics(s, i)
-        gt = s["trajectory"][i].astype(np.float64)
-        gravity = s["gravity"][i].astype(np.float64)
-        radius = float(s["ball_params"][i][0])
-        kvec = (K.fx, K.fy, K.cx, K.cy, K.width, K.height)
-        trajs = run_methods(s, i, prior=prior, equalise=equalise, regressions=regressions, synth_cfg=synth_cfg)
-        verts, faces, lo, hi = room.get(int(s["scene_id"][i]), s["cam_to_room"][i])
-        floor = (s["floor_plane"][i][:3], float(s["floor_plane"][i][3]))
-        perc = perceptual_losses(encoder, s["rgb"][i], s["depth"][i].astype(np.float32), K, radius, trajs, gt,
-                                 settings.perceptual_every)
-        for m in METHODS:
-            x = trajs.get(m)
-            if x is None:
-                continue
-            if m in NO_3D:
-                uv_gt = tm.project(gt, *kvec)
-                add(m, "l2_2d", float(np.mean(np.sum((x - uv_gt) ** 2, -1))))
-                continue
-            ok = np.isfinite(x).all()
-            add(m, "l2_2d", float(tm.l2_2d(x, gt, kvec)) if ok else np.nan)
-            add(m, "l2_3d", float(tm.l2_3d(x, gt)) if ok else np.nan)
-            add(m, "first_bounce", float(tm.first_bounce_diff(x, gt, gravity)) if ok else np.nan)
-            add(m, "perceptual", perc[m])
-            add(m, "failed", float(not ok))
-            for k, v in plausibility(x, radius, gravity, verts, faces, floor, lo, hi, s["cam_to_room"][i]).items():
-                add(m, k, v)
-        for k, v in plausibility(gt, radius, gravity, verts, faces, floor, lo, hi, s["cam_to_room"][i]).items():
-            add(GROUND_TRUTH, k, v)
-        if progress:
-            progress(n_done + 1, len(usable))
+    for i in usable:  # in sample order, whatever order the workers finished in
+        for method, values in scored[int(i)].items():
+            for key, value in values.items():
+                per[method].setdefault(key, []).append(value)
     result = _summarise(per, settings, n=len(usable), skipped=skipped, folder=folder, manifest=manifest,
                         seconds=time.time() - t0)
     write_results(result, out)
     return result
+
+
+class DepthEqualiser:
+    """The monotone map giving estimated depths the true depths' histogram over the training split."""
+
+    def __init__(self, src: np.ndarray, dst: np.ndarray):
+        self.src, self.dst = src, dst
+
+    @classmethod
+    def fit(cls, train: dict[str, np.ndarray], bins: int = 512) -> "DepthEqualiser":
+        rng = np.random.default_rng(0)
+        pick = rng.choice(len(train["depth"]), size=min(len(train["depth"]), 2000), replace=False)
+        est = train["depth0"][pick].astype(np.float32)
+        gt = train["depth"][pick].astype(np.float32)
+        ok = train["valid0"][pick] & np.isfinite(est) & (est > 0)
+        q = np.linspace(0, 1, bins)
+        return cls(np.quantile(est[ok], q), np.quantile(gt[np.isfinite(gt) & (gt > 0)], q))
+
+    def __call__(self, z: np.ndarray) -> np.ndarray:
+        return np.interp(z, self.src, self.dst).astype(np.float32)
+
+
+_worker: dict = {}
+
+
+def _init_worker(context: dict, threads: Optional[int]) -> None:
+    """Per process: the split, the networks, the true rooms (loaded once, reused for every sample)."""
+    from ..depth.learned import LearnedDepth, weights_path
+    from ..resim.resimulate import load_models
+    from ..synth import load_manifest
+    from ..synth.samples import config_from_dict
+
+    if threads:
+        import torch
+
+        torch.set_num_threads(threads)
+    logging.getLogger("bouncecomp").setLevel(logging.ERROR)  # ball-placement notes, expected here
+    manifest = load_manifest(context["folder"])
+    synth_cfg = config_from_dict(manifest["config"])
+    load_models()
+    _worker.update(context, s=load_split(context["folder"], context["split"]), synth_cfg=synth_cfg,
+                   regressions=_load_regressions(), encoder=LearnedDepth(weights_path()).net,
+                   room=TrueRoom(synth_cfg, int(manifest["seed"])))
+
+
+def _score_chunk(indices: list[int]) -> dict[int, dict]:
+    return {i: _score_sample(i) for i in indices}
+
+
+def _score_sample(i: int) -> dict[str, dict]:
+    """Every method's per-sample numbers (and the ground truth's plausibility) for sample ``i``."""
+    w = _worker
+    s = w["s"]
+    K = _sample_intrinsics(s, i)
+    gt = s["trajectory"][i].astype(np.float64)
+    gravity = s["gravity"][i].astype(np.float64)
+    radius = float(s["ball_params"][i][0])
+    kvec = (K.fx, K.fy, K.cx, K.cy, K.width, K.height)
+    trajs = run_methods(s, i, prior=w["prior"], equalise=w["equalise"], regressions=w["regressions"],
+                        synth_cfg=w["synth_cfg"])
+    verts, faces, lo, hi = w["room"].get(int(s["scene_id"][i]), s["cam_to_room"][i])
+    floor = (s["floor_plane"][i][:3], float(s["floor_plane"][i][3]))
+    perc = perceptual_losses(w["encoder"], s["rgb"][i], s["depth"][i].astype(np.float32), K, radius, trajs, gt,
+                             w["perceptual_every"])
+    out: dict[str, dict] = {}
+    for m in METHODS:
+        x = trajs.get(m)
+        if x is None:
+            continue
+        if m in NO_3D:
+            out[m] = {"l2_2d": float(np.mean(np.sum((x - tm.project(gt, *kvec)) ** 2, -1)))}
+            continue
+        ok = bool(np.isfinite(x).all())
+        out[m] = {"l2_2d": float(tm.l2_2d(x, gt, kvec)) if ok else np.nan,
+                  "l2_3d": float(tm.l2_3d(x, gt)) if ok else np.nan,
+                  "first_bounce": float(tm.first_bounce_diff(x, gt, gravity)) if ok else np.nan,
+                  "perceptual": perc[m], "failed": float(not ok),
+                  **plausibility(x, radius, gravity, verts, faces, floor, lo, hi, s["cam_to_room"][i])}
+    out[GROUND_TRUTH] = plausibility(gt, radius, gravity, verts, faces, floor, lo, hi, s["cam_to_room"][i])
+    return out
 
 
 def _load_regressions() -> dict:
