@@ -122,7 +122,7 @@ def _shot_options(
     fps: Annotated[Optional[float], typer.Option(help="Output frames per second (24, 25, 30, 60...) [default: 30].")] = None,
     start_frame: Annotated[Optional[int], typer.Option(help="Number of the first frame in file names (1001 is common in VFX) [default: 1].")] = None,
     max_triangles: Annotated[Optional[int], typer.Option(help="Triangle budget of the scene mesh [default: 40000].")] = None,
-    resim: Annotated[Optional[str], typer.Option(help="Neural re-simulation: off (plain simulation; the networks are not shipped yet).")] = None,
+    resim: Annotated[Optional[str], typer.Option(help="Neural re-simulation: full (the paper's method: H corrects the depth range, simulate again, G corrects the trajectory), traj (G only), depth (H only) or off (plain simulation on the estimated depth) [default: full].")] = None,
     seed: Annotated[Optional[int], typer.Option(help="Seed for everything random [default: 0].")] = None,
     variants: Annotated[int, typer.Option(help="Render N plausible variants (different z of the trajectory network), named <stem>_v1...")] = 1,
     gl: Annotated[Optional[str], typer.Option("--gl", help="Offscreen GL platform: auto, egl or osmesa.")] = None,
@@ -365,6 +365,7 @@ def train_resim_cmd(
     batch_size: Annotated[int, typer.Option(help="Samples per step.")] = 256,
     lr: Annotated[float, typer.Option(help="Adam learning rate.")] = 2e-4,
     baselines: Annotated[bool, typer.Option("--baselines", help="Also train the 2D and 3D regression baselines.")] = False,
+    keep: Annotated[str, typer.Option(help="best (the epoch with the lowest validation L2 of G) or last.")] = "best",
     device: Annotated[str, typer.Option(help="auto (CUDA when present), cpu or cuda.")] = "auto",
     work: Annotated[Path, typer.Option(help="Checkpoint, CSV log and plots; re-running resumes from here.")] = Path("runs/resim"),
     models: Annotated[Path, typer.Option("--out", help="Where the weights and card go.")] = Path("models"),
@@ -373,10 +374,14 @@ def train_resim_cmd(
     with _boundary("the checkpoint (every 10 epochs) is kept; re-run to resume"):
         from .resim.train import ResimTrainSettings, train_from_dataset
 
-        settings = ResimTrainSettings(epochs=epochs, batch_size=batch_size, lr=lr, device=device, baselines=baselines)
+        if keep not in ("best", "last"):
+            raise InputError(f"--keep must be best or last, got {keep!r}")
+        settings = ResimTrainSettings(epochs=epochs, batch_size=batch_size, lr=lr, device=device, baselines=baselines,
+                                      keep=keep)
         command = " ".join(["bouncecomp", "train", "resim", *[a for d in data for a in ("--data", str(d))],
                             "--epochs", str(epochs), "--batch-size", str(batch_size), "--lr", str(lr),
-                            "--device", device] + (["--baselines"] if baselines else []))
+                            "--device", device] + (["--baselines"] if baselines else [])
+                           + (["--keep", keep] if keep != "best" else []))
 
         def report(r: dict) -> None:
             if r["epoch"] % 10 == 0 or r["epoch"] == epochs:

@@ -342,8 +342,8 @@ class ShotConfig:
     physics: PhysicsSettings = field(default_factory=PhysicsSettings)
     render: RenderSettings = field(default_factory=RenderSettings)
     export: ExportSettings = field(default_factory=ExportSettings)
-    resim: str = "off"
-    """Neural re-simulation mode; only "off" (plain simulation) exists until the networks ship."""
+    resim: str = "full"
+    """Neural re-simulation: full (the paper's method), traj (G only), depth (H only) or off (plain simulation)."""
     seed: int = 0
     """Seed for everything random in the shot."""
 

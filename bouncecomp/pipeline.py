@@ -18,7 +18,7 @@ import numpy as np
 from .camera import Intrinsics
 from .config import ShotConfig
 from .depth import DepthMap, get_backend, resolve_name
-from .errors import BackendUnavailable
+from .errors import BackendUnavailable, ShotError
 from .geometry import SceneGeometry, scene_geometry
 from .image import Photo, load_photo, photo_intrinsics, working_copy
 from .physics import Launch, resolve_throw, simulate
@@ -132,10 +132,16 @@ def _resimulate(cfg: ShotConfig, rgb, Kw: Intrinsics, depth: DepthMap, geo: Scen
         z_min, z_max = rs.correct_depth_range(models, encoding, depth.z, depth.valid, x0)
         info["depth_range_m"] = [round(z_min, 3), round(z_max, 3)]
         z1 = rs.rescale_depth(depth.z, z_min, z_max).astype(np.float32)
-        # The shot shows the corrected scene: occlusion and shadows use this depth too.
-        depth1 = replace(depth, z=z1, source=f"{depth.source}, range rescaled by H to [{z_min:.2f}, {z_max:.2f}] m")
-        geo1 = scene_geometry(z1, depth.valid, Kw, cfg.geometry, cfg.camera, g=cfg.physics.gravity, seed=cfg.seed)
-        sim1, _ = simulate(geo1, cfg.ball, cfg.surface, launch, cfg.physics)
+        try:
+            geo_c = scene_geometry(z1, depth.valid, Kw, cfg.geometry, cfg.camera, g=cfg.physics.gravity,
+                                   seed=cfg.seed)
+            sim1, _ = simulate(geo_c, cfg.ball, cfg.surface, launch, cfg.physics)
+            # The shot shows the corrected scene: occlusion and shadows use this depth too.
+            geo1 = geo_c
+            depth1 = replace(depth, z=z1,
+                             source=f"{depth.source}, range rescaled by H to [{z_min:.2f}, {z_max:.2f}] m")
+        except ShotError as exc:  # e.g. the rescaled scene now lies in front of the throw's start
+            info["depth_range"] = f"kept: the throw cannot run in the rescaled scene ({exc})"
     if cfg.resim == "depth":
         return sim1, geo1, depth1, info
     rng = np.random.default_rng(cfg.seed)

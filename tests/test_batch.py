@@ -127,7 +127,7 @@ def test_usage_errors_exit_2_and_write_nothing(tmp_path):
     out = tmp_path / "out"
     for args in (["missing_folder"], [tmp_path / "in", "--executor", "slurm"], [tmp_path / "in", "--workers", "0"],
                  [tmp_path / "in", "--address", "auto"], [tmp_path / "in", "--fps", "0"],
-                 [tmp_path / "in", "--variants", "2"]):  # variants need the trajectory network
+                 [tmp_path / "in", "--variants", "2", "--resim", "off"]):  # variants need the trajectory network
         r = run_cli(*args, "--out", out)
         assert r.exit_code == 2, (args, r.output)
         assert "error" in r.output

@@ -258,14 +258,21 @@ def test_doctor_reports_a_working_platform():
     assert "egl" in r.output and "osmesa" in r.output and "yes" in r.output
 
 
-def test_resim_without_shipped_networks_fails_clearly(photo, tmp_path):
-    r = _run(photo, "--out", tmp_path / "out", "--resim", "full", *FAST)
+def test_resim_without_its_networks_fails_clearly(photo, tmp_path, monkeypatch):
+    from bouncecomp.config import MODELS_ENV
+    from bouncecomp.resim import resimulate
+
+    (tmp_path / "empty").mkdir()
+    monkeypatch.setenv(MODELS_ENV, str(tmp_path / "empty"))  # a models folder without the networks
+    resimulate.load_models.cache_clear()
+    r = _run(photo, "--out", tmp_path / "out", *FAST)  # full is the default
+    resimulate.load_models.cache_clear()
     assert r.exit_code == 1 and "not available" in r.output and "--resim off" in r.output
     assert _outputs(tmp_path / "out") == []
 
 
 def test_variants_need_the_trajectory_network(photo, tmp_path):
-    r = _run(photo, "--out", tmp_path / "out", "--variants", "3", *FAST)
+    r = _run(photo, "--out", tmp_path / "out", "--variants", "3", "--resim", "off", *FAST)
     assert r.exit_code == 2 and "--resim full or traj" in r.output
 
 

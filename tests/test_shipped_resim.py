@@ -1,0 +1,100 @@
+"""The re-simulation networks the project ships in models/: shapes, seeds, and that the full method
+brings held-out throws closer to the truth than plain simulation on estimated depth."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from bouncecomp import weights
+from bouncecomp.resim import resimulate
+from bouncecomp.resim.nets import DEPTH_STATS, T
+
+HELD_OUT_SEED = 2026
+"""Not the seed of the training data (1): other rooms, other views, other throws."""
+
+
+@pytest.fixture(scope="module")
+def models():
+    resimulate.load_models.cache_clear()
+    yield resimulate.load_models()
+    resimulate.load_models.cache_clear()
+
+
+def test_shipped_networks_give_finite_outputs_of_the_right_shapes(models):
+    import torch
+
+    rng = np.random.default_rng(0)
+    enc = rng.normal(size=models.config.image_size).astype(np.float32)
+    x = np.cumsum(rng.normal(0, 0.02, (T, 3)), 0) + [0.0, 0.0, 2.5]
+    out = resimulate.update_trajectory(models, enc, x, 0.3)
+    assert out.shape == (T, 3) and np.isfinite(out).all()
+    np.testing.assert_allclose(out[0], x[0], atol=1e-6)  # the start state is known and kept
+    assert not np.allclose(out, resimulate.update_trajectory(models, enc, x, -1.5))  # z matters
+    z = np.abs(rng.normal(3, 1, (60, 80))).astype(np.float32) + 0.5
+    lo, hi = resimulate.correct_depth_range(models, enc, z, np.ones(z.shape, bool), x)
+    assert np.isfinite([lo, hi]).all() and 0 < lo < hi
+    with torch.no_grad():
+        assert models.H.net[0].in_features == models.config.image_size + DEPTH_STATS + T * 3 + 3
+
+
+def test_the_card_says_how_they_were_made():
+    card = json.loads((weights.models_dir() / "resim.json").read_text())
+    for key in ("data", "training", "final", "validation", "reproduce", "licence", "config"):
+        assert key in card
+    assert card["reproduce"].startswith("bouncecomp train resim")
+    assert card["validation"]["l2_3d_G"] < card["validation"]["l2_3d_uncorrected"]
+
+
+@pytest.fixture(scope="module")
+def held_out(tmp_path_factory, gl):
+    """Twelve throws of the paper's configuration in rooms the networks never saw, annotated with the shipped
+    depth network."""
+    from bouncecomp.synth import dataset, load_samples
+
+    from bouncecomp.evaluate.table1 import ANNOT_FIELDS, SAMPLE_FIELDS
+
+    folder = tmp_path_factory.mktemp("held_out") / "set"
+    dataset.generate(folder, n=12, config="paper", seed=HELD_OUT_SEED, workers=1, shard_size=12)
+    dataset.annotate(folder, depth_backend="learned", workers=1)
+    return folder, load_samples(folder, annotation="learned", fields=SAMPLE_FIELDS + ANNOT_FIELDS)
+
+
+def test_full_is_closer_to_the_truth_than_off_on_held_out_throws(held_out, models):
+    from bouncecomp.evaluate import trajectory_metrics as tm
+    from bouncecomp.evaluate.table1 import run_methods
+    from bouncecomp.synth import load_manifest
+    from bouncecomp.synth.samples import config_from_dict
+
+    folder, s = held_out
+    cfg = config_from_dict(load_manifest(folder)["config"])
+    off, full = [], []
+    for i in np.flatnonzero(s["ok"]):
+        rows = run_methods(s, i, prior=np.zeros((T, 3)), equalise=None, regressions={}, synth_cfg=cfg, only={"Ours"})
+        gt = s["trajectory"][i].astype(np.float64)
+        if np.isfinite(rows["Ours"]).all():
+            off.append(tm.l2_3d(rows["Depth + fwdS."], gt))
+            full.append(tm.l2_3d(rows["Ours"], gt))
+    assert len(full) >= 6
+    assert np.mean(full) < np.mean(off)
+
+
+def test_full_and_off_differ_and_seeds_decide_the_variant(held_out, models, tmp_path):
+    from bouncecomp import ShotConfig, compose
+    from bouncecomp.config import ExportSettings, PhysicsSettings
+
+    from test_resim import _photo
+
+    photo = _photo(tmp_path)
+    base = ShotConfig(physics=PhysicsSettings(duration=1.5), export=ExportSettings(fps=20))
+
+    def run(**kw):
+        from dataclasses import replace
+
+        return compose(photo, replace(base, **kw), render=False).frames.position
+
+    off, a, b, c = run(resim="off"), run(resim="full", seed=4), run(resim="full", seed=4), run(resim="full", seed=5)
+    assert not np.allclose(off, a)
+    np.testing.assert_array_equal(a, b)
+    assert not np.allclose(a, c)
