@@ -285,3 +285,13 @@ def test_ground_truth_bounces_score_zero(height, v_xz):
     assert events >= 1 and midair == 0 and rate == 0.0
     assert not speed_gain(x, GRAV)
     assert first_bounce(x, GRAV, refine=True) == pytest.approx(math.sqrt(2 * height / G) * HZ, abs=1e-6)
+
+
+def test_l2_2d_counts_an_off_screen_ball_as_at_most_one_image_away():
+    from bouncecomp.evaluate.trajectory_metrics import l2_2d
+
+    cam = (100.0, 100.0, 50.0, 50.0, 100.0, 100.0)
+    gt = np.tile([[0.0, 0.0, 2.0]], (4, 1))  # the image centre, (0.5, 0.5)
+    near_plane = gt.copy()
+    near_plane[1] = [0.5, 0.0, 1e-6]  # at the camera plane: u would be in the millions
+    assert l2_2d(near_plane, gt, cam) == pytest.approx((2.0 - 0.5) ** 2 / 4)

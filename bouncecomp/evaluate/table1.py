@@ -407,7 +407,8 @@ def _score_sample(i: int) -> dict[str, dict]:
         if x is None:
             continue
         if m in NO_3D:
-            out[m] = {"l2_2d": float(np.mean(np.sum((x - tm.project(gt, *kvec)) ** 2, -1)))}
+            uv = np.clip(x, *tm.UV_REACH) - np.clip(tm.project(gt, *kvec), *tm.UV_REACH)
+            out[m] = {"l2_2d": float(np.mean(np.sum(uv ** 2, -1)))}
             continue
         ok = bool(np.isfinite(x).all())
         out[m] = {"l2_2d": float(tm.l2_2d(x, gt, kvec)) if ok else np.nan,
@@ -459,7 +460,8 @@ def _summarise(per, settings: EvalSettings, *, n: int, skipped: int, folder: Pat
     return {"rows": rows, "ground_truth": gt, "n": n, "skipped": skipped, "split": settings.split,
             "data": {"folder": str(folder), "config": manifest.get("config"), "seed": manifest.get("seed"),
                      "samples": manifest.get("n")},
-            "units": {"l2_2d": "x1e4, normalised image coordinates squared", "l2_3d": "x1e4, m^2",
+            "units": {"l2_2d": "x1e4, normalised image coordinates squared (clipped to [-1, 2]: off-screen counts "
+                               "as at most one image size away)", "l2_3d": "x1e4, m^2",
                       "perceptual": "x1e2, squared distance of our encoder's features",
                       "first_bounce": "|difference| in 20 Hz steps",
                       "plausibility": "rates: penetration = share of states > 10% of the radius into the true "

@@ -123,9 +123,20 @@ def l2_2d(pred: Any, gt: Any, intrinsics: Any) -> np.ndarray | float:
         params = [k[:, i, None] for i in range(6)]
     else:
         params = list(k)
-    d = project(p, *params) - project(g, *params)
+    d = _in_reach(project(p, *params)) - _in_reach(project(g, *params))
     out = np.mean(np.sum(d ** 2, axis=-1), axis=-1)
     return float(out) if out.ndim == 0 else out
+
+
+UV_REACH = (-1.0, 2.0)
+"""Normalised image coordinates are clipped to this range for the 2D L2: a ball that leaves the
+view counts as at most one image size beyond its edge. Without it a single state near the camera
+plane (z -> 0, as a throw simulated on a wrong depth map can give) projects to millions and
+decides the mean on its own."""
+
+
+def _in_reach(uv: np.ndarray) -> np.ndarray:
+    return np.clip(uv, *UV_REACH)
 
 
 # --------------------------------------------------------------------------- first bounce
