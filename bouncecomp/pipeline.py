@@ -126,7 +126,13 @@ def _resimulate(cfg: ShotConfig, rgb, Kw: Intrinsics, depth: DepthMap, geo: Scen
     # A depth map given with --depth is a measurement (a sensor, a render, a hand-made map): H is for
     # estimates, and rescaling a measurement would only move occlusion and shadows off the photo.
     measured = cfg.depth.backend == "file"
-    if measured and cfg.resim in ("full", "depth"):
+    if measured and cfg.resim == "full":
+        # The method corrects simulations on estimated depth; on a given depth map the simulation is
+        # already the one to trust. Asked for explicitly (--resim traj / depth), a network still runs.
+        info.update(depth_range="kept: the depth map was given (--depth)",
+                    trajectory="kept: simulated on the given depth map (ask for --resim traj to correct it)")
+        return simulated, geo, depth, info
+    if measured and cfg.resim == "depth":
         info["depth_range"] = "kept: the depth map was given (--depth), so H does not rescale it"
     if cfg.resim in ("full", "depth") and not measured:
         z_min, z_max = rs.correct_depth_range(models, encoding, depth.z, depth.valid, x0)

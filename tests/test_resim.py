@@ -209,13 +209,17 @@ def test_cli_study_make_renders_both_methods_blind(tiny_models, tmp_path):
 
 
 def test_a_given_depth_map_is_not_rescaled(tiny_models, tmp_path):
-    """--depth is a measurement: full mode keeps it (G still corrects the trajectory)."""
+    """--depth is a measurement: the default (full) keeps its simulation; --resim traj still corrects it."""
     from bouncecomp.config import DepthSettings
 
     photo = _photo(tmp_path)
     z = np.full((120, 160), 3.0, np.float32)
     z[60:] = np.linspace(3.0, 1.2, 60)[:, None]
     np.save(tmp_path / "depth.npy", z)
-    shot = _shot(photo, resim="full", depth=DepthSettings(backend="file", path=str(tmp_path / "depth.npy")))
+    given = DepthSettings(backend="file", path=str(tmp_path / "depth.npy"))
+    shot = _shot(photo, resim="full", depth=given)
     assert "kept" in shot.resim["depth_range"] and "depth_range_m" not in shot.resim
     np.testing.assert_allclose(shot.depth.z, z, rtol=1e-6)
+    np.testing.assert_array_equal(shot.frames.position, _shot(photo, resim="off", depth=given).frames.position)
+    traj = _shot(photo, resim="traj", depth=given)
+    assert not np.allclose(traj.frames.position, shot.frames.position)
