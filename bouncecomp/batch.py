@@ -66,6 +66,7 @@ from rich.text import Text
 from . import __version__
 from .errors import BackendUnavailable, BouncecompError, InputError
 from .image import is_photo_path
+from .weights import fingerprint
 
 log = logging.getLogger("bouncecomp")
 
@@ -220,14 +221,10 @@ def file_sha256(path: Path) -> Optional[str]:
 
     An unreadable photo still becomes a job: its shot fails with the loader's reason.
     """
-    h = hashlib.sha256()
     try:
-        with open(path, "rb") as fh:
-            for chunk in iter(lambda: fh.read(1 << 20), b""):
-                h.update(chunk)
+        return fingerprint(path)
     except (OSError, ValueError):
         return None
-    return h.hexdigest()
 
 
 def config_sha256(config) -> str:

@@ -115,26 +115,25 @@ def _resimulate(cfg: ShotConfig, rgb, Kw: Intrinsics, depth: DepthMap, geo: Scen
     from .depth.learned import LearnedDepth, weights_available, weights_path
     from .resim import resimulate as rs
 
+    info: dict = {"mode": cfg.resim}
+    # A depth map given with --depth is a measurement (a sensor, a render, a hand-made map): the method
+    # corrects simulations on estimated depth, and rescaling a measurement would only move occlusion and
+    # shadows off the photo. Asked for explicitly (--resim traj / depth), a network still runs.
+    measured = cfg.depth.backend == "file"
+    if measured and cfg.resim == "full":
+        info.update(depth_range="kept: the depth map was given (--depth)",
+                    trajectory="kept: simulated on the given depth map (ask for --resim traj to correct it)")
+        return simulated, geo, depth, info
     if not weights_available():
         raise BackendUnavailable("the re-simulation", "it needs the image encoder of the learned depth network, "
                                  "whose weights are not in the models folder; use --resim off")
     models = rs.load_models()
     _, encoding = LearnedDepth(weights_path()).predict(rgb, Kw)
     x0 = rs.network_states(simulated)
-    info: dict = {"mode": cfg.resim}
     geo1, sim1, depth1 = geo, simulated, depth
-    # A depth map given with --depth is a measurement (a sensor, a render, a hand-made map): H is for
-    # estimates, and rescaling a measurement would only move occlusion and shadows off the photo.
-    measured = cfg.depth.backend == "file"
-    if measured and cfg.resim == "full":
-        # The method corrects simulations on estimated depth; on a given depth map the simulation is
-        # already the one to trust. Asked for explicitly (--resim traj / depth), a network still runs.
-        info.update(depth_range="kept: the depth map was given (--depth)",
-                    trajectory="kept: simulated on the given depth map (ask for --resim traj to correct it)")
-        return simulated, geo, depth, info
-    if measured and cfg.resim == "depth":
+    if cfg.resim == "depth" and measured:
         info["depth_range"] = "kept: the depth map was given (--depth), so H does not rescale it"
-    if cfg.resim in ("full", "depth") and not measured:
+    elif cfg.resim in ("full", "depth"):
         z_min, z_max = rs.correct_depth_range(models, encoding, depth.z, depth.valid, x0)
         info["depth_range_m"] = [round(z_min, 3), round(z_max, 3)]
         z1 = rs.rescale_depth(depth.z, z_min, z_max).astype(np.float32)

@@ -74,14 +74,16 @@ SAMPLE_FIELDS = ["index", "scene_id", "rgb", "depth", "intrinsics", "cam_to_room
 ANNOT_FIELDS = ["depth0", "valid0", "trajectory0", "ok", "encoding", "gravity0"]
 
 
-def load_split(folder: str | Path, split: str) -> dict[str, np.ndarray]:
-    from ..resim.train import ANNOTATION
+TRAIN_FIELDS = ["trajectory", "depth", "depth0", "valid0"]
+"""What the dataset prior and the depth equaliser read from the training split."""
+
+
+def load_split(folder: str | Path, split: str, fields: Optional[list[str]] = None) -> dict[str, np.ndarray]:
+    from ..resim.train import ANNOTATION, require_annotation
     from ..synth import load_samples
 
-    if not (Path(folder) / "annot" / ANNOTATION / "manifest.json").is_file():
-        raise InputError(f"has no {ANNOTATION} annotation; run `bouncecomp dataset annotate {folder} "
-                         f"--depth-backend {ANNOTATION}` first", path=folder)
-    return load_samples(folder, split=split, annotation=ANNOTATION, fields=SAMPLE_FIELDS + ANNOT_FIELDS)
+    require_annotation(folder)
+    return load_samples(folder, split=split, annotation=ANNOTATION, fields=fields or SAMPLE_FIELDS + ANNOT_FIELDS)
 
 
 def mean_motion(train: dict[str, np.ndarray]) -> np.ndarray:
@@ -295,10 +297,10 @@ def evaluate(folder: str | Path, out: str | Path, settings: EvalSettings = EvalS
     if set(_load_regressions()) != {"regression2d", "regression3d"}:
         raise InputError("the 2D and 3D regression baselines are not in the models folder; train them with "
                          "`bouncecomp train resim --baselines`", path=weights.models_dir())
-    train = load_split(folder, "train")
+    train = load_split(folder, "train", TRAIN_FIELDS)
     prior, equalise = mean_motion(train), DepthEqualiser.fit(train)
     del train
-    s = load_split(folder, settings.split)
+    s = load_split(folder, settings.split, ["ok", "trajectory0", "trajectory"])  # the workers load the rest
     finite = np.isfinite(s["trajectory0"]).all((1, 2)) & np.isfinite(s["trajectory"]).all((1, 2))
     usable = np.flatnonzero(s["ok"] & finite)
     skipped = int(len(s["ok"]) - len(usable))

@@ -15,7 +15,7 @@ import csv
 import json
 import logging
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Callable, Optional
 
@@ -259,6 +259,15 @@ ANNOTATION = "learned"
 read its image encoding: the data set must be annotated with that backend."""
 
 
+def require_annotation(folder) -> Path:
+    """The folder's learned-backend annotation manifest, or a one-line error saying what to run."""
+    manifest = Path(folder) / "annot" / ANNOTATION / "manifest.json"
+    if not manifest.is_file():
+        raise InputError(f"has no {ANNOTATION} annotation; run `bouncecomp dataset annotate {folder} "
+                         f"--depth-backend {ANNOTATION}` first", path=folder)
+    return manifest
+
+
 def resim_split(folders, split: str) -> ResimData:
     """A split of annotated ProcRooms folders as ResimData.
 
@@ -270,9 +279,7 @@ def resim_split(folders, split: str) -> ResimData:
     folders = list(folders) if isinstance(folders, (list, tuple)) else [folders]
     parts = []
     for f in folders:
-        if not (Path(f) / "annot" / ANNOTATION / "manifest.json").is_file():
-            raise InputError(f"has no {ANNOTATION} annotation; run `bouncecomp dataset annotate {f} "
-                             f"--depth-backend {ANNOTATION}` first", path=f)
+        require_annotation(f)
         s = load_samples(f, split=split, annotation=ANNOTATION,
                          fields=["trajectory", "depth", "intrinsics", "trajectory0", "depth0", "valid0", "ok",
                                  "encoding"])
@@ -312,19 +319,17 @@ def train_from_dataset(folders, *, work_dir: str | Path, out: str | Path,
     tr, va = resim_split(folders, "train"), resim_split(folders, "val")
     cfg = settings.net
     if tr.image.shape[1] != cfg.image_size:
-        from dataclasses import replace
-
         settings = replace(settings, net=replace(cfg, image_size=int(tr.image.shape[1])))
     nets, history = train(tr, va, work_dir, settings, on_epoch=on_epoch)
     kept = next((h for h in history if h.get("kept")), history[-1])
-    last = kept
+    manifests = [load_manifest(f) for f in folders]
     card = {
         "name": "resim",
         "what": "the re-simulation networks of the paper: G (trajectory update, with noise z) and H (depth "
                 "range correction); the discriminator D is only used in training and not shipped.",
-        "data": [{"folder": str(f), "config": load_manifest(f).get("config"), "seed": load_manifest(f).get("seed"),
-                  "annotation": json.loads((Path(f) / "annot" / ANNOTATION / "manifest.json").read_text())
-                  .get("weights_sha256")} for f in folders],
+        "data": [{"folder": str(f), "config": m.get("config"), "seed": m.get("seed"),
+                  "annotation": json.loads(require_annotation(f).read_text()).get("weights_sha256")}
+                 for f, m in zip(folders, manifests)],
         "samples": {"train": len(tr), "val": len(va)},
         "image_encoding": "pooled encoder features of models/depth_net.safetensors (the paper used an ImageNet "
                           "Inception-ResNet, which cannot be had offline)",
@@ -340,8 +345,8 @@ def train_from_dataset(folders, *, work_dir: str | Path, out: str | Path,
                  if settings.keep == "best" else "the networks of the last epoch"},
         "final": {k: (round(v, 6) if isinstance(v, float) else v) for k, v in history[-1].items()},
         "at_kept_epoch": {k: (round(v, 6) if isinstance(v, float) else v) for k, v in kept.items()},
-        "validation": {"l2_3d_G": last["val_g_l2"], "l2_3d_uncorrected": last["val_x0_l2"],
-                       "h_loss": last["val_h_loss"],
+        "validation": {"l2_3d_G": kept["val_g_l2"], "l2_3d_uncorrected": kept["val_x0_l2"],
+                       "h_loss": kept["val_h_loss"],
                        "note": "mean over time of the squared 3D distance (m^2) to the ground truth, z = 0"},
         "reproduce": command,
         "licence": "MIT, like the code: trained only on data this project generates",
