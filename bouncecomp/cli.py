@@ -366,6 +366,7 @@ def train_resim_cmd(
     lr: Annotated[float, typer.Option(help="Adam learning rate.")] = 2e-4,
     baselines: Annotated[bool, typer.Option("--baselines", help="Also train the 2D and 3D regression baselines.")] = False,
     keep: Annotated[str, typer.Option(help="best (the epoch with the lowest validation L2 of G) or last.")] = "best",
+    energy_weight: Annotated[Optional[float], typer.Option(help="Weight of a penalty on every rise of the ball's energy in G's output (not in the paper; 0 = the paper's loss). Default: the shipped networks' weight.")] = None,
     device: Annotated[str, typer.Option(help="auto (CUDA when present), cpu or cuda.")] = "auto",
     work: Annotated[Path, typer.Option(help="Checkpoint, CSV log and plots; re-running resumes from here.")] = Path("runs/resim"),
     models: Annotated[Path, typer.Option("--out", help="Where the weights and card go.")] = Path("models"),
@@ -376,12 +377,17 @@ def train_resim_cmd(
 
         if keep not in ("best", "last"):
             raise InputError(f"--keep must be best or last, got {keep!r}")
+        if energy_weight is None:
+            energy_weight = ResimTrainSettings.energy_weight
+        if not energy_weight >= 0:
+            raise InputError(f"--energy-weight must be 0 or more, got {energy_weight}")
         settings = ResimTrainSettings(epochs=epochs, batch_size=batch_size, lr=lr, device=device, baselines=baselines,
-                                      keep=keep)
+                                      keep=keep, energy_weight=energy_weight)
         command = " ".join(["bouncecomp", "train", "resim", *[a for d in data for a in ("--data", str(d))],
                             "--epochs", str(epochs), "--batch-size", str(batch_size), "--lr", str(lr),
                             "--device", device] + (["--baselines"] if baselines else [])
-                           + (["--keep", keep] if keep != "best" else []))
+                           + (["--keep", keep] if keep != "best" else [])
+                           + ["--energy-weight", f"{energy_weight:g}"])
 
         def report(r: dict) -> None:
             if r["epoch"] % 10 == 0 or r["epoch"] == epochs:

@@ -153,6 +153,7 @@ def _resimulate(cfg: ShotConfig, rgb, Kw: Intrinsics, depth: DepthMap, geo: Scen
     x = rs.update_trajectory(models, encoding, rs.network_states(sim1), float(rng.standard_normal()))
     x, moved = rs.push_out_of_mesh(x, geo1.vertices, geo1.faces, cfg.ball.radius, geo1.floor)
     info["pushed_out_m"] = round(float(moved.max()), 4)
+    info["energy_rise_J_per_kg"] = round(rs.energy_rise_of(x, geo1.gravity), 3)
     corrected = rs.corrected_trajectory(x, geo1.gravity, cfg.ball.radius, sim1.orientation[0], launch.spin)
     if cfg.physics.duration > corrected.t[-1] + 1e-9:
         rest = replace(cfg.physics, duration=cfg.physics.duration - float(corrected.t[-1]))

@@ -6,7 +6,7 @@ import pytest
 import torch
 
 from bouncecomp.resim.nets import (DEPTH_STATS, T, DepthCorrection, Discriminator, Regression, ResimConfig,
-                                   TrajectoryUpdate, depth_statistics, l2_weight, rescale_depth)
+                                   TrajectoryUpdate, depth_statistics, energy_rise, l2_weight, rescale_depth)
 from bouncecomp.resim.train import ResimData, ResimTrainSettings, train
 
 CFG = ResimConfig(image_size=8, hidden=64, encoding=32, layers=2)
@@ -54,6 +54,61 @@ def test_shapes_and_start_state_kept():
     zr = DepthCorrection(CFG)(img, torch.randn(B, DEPTH_STATS), x)
     assert zr.shape == (B, 2) and (zr[:, 1] > zr[:, 0]).all() and (zr > 0).all()
     assert Regression(CFG, 2)(img, x).shape == (B, T, 2)
+
+
+GRAVITY_DOWN_Y = torch.tensor([[0.0, 9.81, 0.0]])  # camera y points down
+
+
+def _flight(v0, steps=T, floor=None, e=0.0):
+    """(1, T, 3) a ball launched with velocity v0 (y down) from the origin; with a floor at y = floor it
+    bounces with restitution e (analytic, 1 ms steps, then sampled at 20 Hz)."""
+    p, v, out = np.zeros(3), np.array(v0, float), []
+    for i in range(steps * 50):
+        if i % 50 == 0:
+            out.append(p.copy())
+        v = v + np.array([0, 9.81, 0]) * 1e-3
+        p = p + v * 1e-3
+        if floor is not None and p[1] > floor and v[1] > 0:
+            p[1], v[1] = floor, -e * v[1]
+    return torch.tensor(np.array(out)[None], dtype=torch.float32)
+
+
+def test_energy_rise_is_zero_for_real_motion_and_positive_for_a_gain():
+    assert float(energy_rise(_flight([0.5, -2.0, 1.0]), GRAVITY_DOWN_Y)) < 1e-3  # free flight
+    assert float(energy_rise(_flight([0.6, 0.0, 0.0], floor=1.0, e=0.7), GRAVITY_DOWN_Y)) < 1e-3  # bounces
+    x = _flight([0.6, 0.0, 0.0], floor=1.0, e=0.7)
+    x[0, 3:, 1] -= 0.3  # before its first bounce the ball jumps 30 cm up: 2.9 J/kg more than it had
+    assert float(energy_rise(x, GRAVITY_DOWN_Y)) > 4 * 2.0
+    # Gravity's direction matters: the same clip with "up" along +y is not a fall but a climb.
+    assert float(energy_rise(_flight([0.5, -2.0, 1.0]), -GRAVITY_DOWN_Y)) > 1.0
+
+
+def test_energy_rise_gradient_removes_the_gain():
+    x = _flight([0.6, 0.0, 0.0], floor=1.0, e=0.7)
+    x[0, 3:, 1] -= 0.3
+    before = float(energy_rise(x, GRAVITY_DOWN_Y))
+    x.requires_grad_(True)
+    opt = torch.optim.SGD([x], lr=1e-3)
+    for _ in range(300):
+        opt.zero_grad()
+        loss = energy_rise(x, GRAVITY_DOWN_Y).sum()
+        loss.backward()
+        opt.step()
+    assert float(energy_rise(x.detach(), GRAVITY_DOWN_Y)) < 0.05 * before
+
+
+def test_training_with_the_energy_term_logs_it_and_needs_gravity(tmp_path):
+    torch.set_num_threads(2)
+    data, val = _data(128, 0), _data(64, 1)
+    s = ResimTrainSettings(epochs=3, batch_size=64, lr=1e-3, net=CFG, device="cpu", energy_weight=3.0)
+    from bouncecomp.errors import InputError
+
+    with pytest.raises(InputError, match="gravity"):
+        train(data, val, tmp_path / "a", s)
+    g = np.tile([[0.0, 9.81, 0.0]], (len(data), 1)).astype(np.float32)
+    data.gravity, val.gravity = g, g[:len(val)]
+    _, hist = train(data, val, tmp_path / "b", s)
+    assert all(np.isfinite(h["g_energy_rise"]) and 0 <= h["val_g_gain_rate"] <= 1 for h in hist)
 
 
 def test_rescale_depth_maps_the_range():
@@ -137,6 +192,7 @@ def test_every_mode_runs_and_full_differs_from_off(tiny_models, tmp_path):
     assert not np.allclose(full.frames.position, off.frames.position)
     assert np.isfinite(full.frames.position).all()
     assert full.resim["mode"] == "full" and "depth_range_m" in full.resim and "pushed_out_m" in full.resim
+    assert full.resim["energy_rise_J_per_kg"] >= 0
     for mode in ("traj", "depth"):
         assert _shot(photo, resim=mode).resim["mode"] == mode
 

@@ -92,6 +92,17 @@ def update_trajectory(models: ResimModels, encoding: np.ndarray, x: np.ndarray, 
     return out[0].numpy().astype(np.float64)
 
 
+def energy_rise_of(x: np.ndarray, gravity: np.ndarray) -> float:
+    """(T, 3) 20 Hz states -> how far (J/kg, summed over intervals) their energy climbs above the start's
+    (``nets.energy_rise``): 0 for any real ball."""
+    import torch
+
+    from .nets import energy_rise
+
+    return float(energy_rise(torch.as_tensor(x[None], dtype=torch.float64),
+                             torch.as_tensor(np.asarray(gravity)[None], dtype=torch.float64))[0])
+
+
 def bounce_states(x: np.ndarray, gravity: np.ndarray) -> np.ndarray:
     """(T, 3) states -> (T,) bool: where the motion along gravity turns from falling to rising."""
     down = gravity / np.linalg.norm(gravity)
@@ -184,5 +195,5 @@ def continue_launch(traj: Trajectory, spin: np.ndarray):
 
 
 __all__ = ["MODES", "ResimModels", "bounce_states", "concat", "continue_launch", "correct_depth_range",
-           "corrected_trajectory", "load_models", "models_available", "network_states", "push_out_of_mesh",
+           "corrected_trajectory", "energy_rise_of", "load_models", "models_available", "network_states", "push_out_of_mesh",
            "rescale_depth", "rolling_orientation", "update_trajectory"]

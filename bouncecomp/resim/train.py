@@ -25,8 +25,8 @@ import torch.nn.functional as F
 
 from .. import weights
 from ..errors import InputError
-from .nets import (DepthCorrection, Discriminator, Regression, ResimConfig, TrajectoryUpdate, l2_weight,
-                   project_uv)
+from .nets import (DepthCorrection, Discriminator, Regression, ResimConfig, TrajectoryUpdate, energy_rise,
+                   l2_weight, project_uv)
 
 log = logging.getLogger("bouncecomp")
 
@@ -47,13 +47,15 @@ class ResimData:
     """(N, 2) true depth range (min, max) in metres: H's target."""
     intrinsics: Optional[np.ndarray] = None
     """(N, 6) fx, fy, cx, cy, width, height: the 2D regression baseline works in image coordinates."""
+    gravity: Optional[np.ndarray] = None
+    """(N, 3) true gravity in camera space, m/s^2: the energy term needs to know which way is up."""
 
     def __len__(self) -> int:
         return len(self.x0)
 
     def tensors(self, device) -> dict[str, torch.Tensor]:
-        keys = ["image", "x0", "x_gt", "depth_stats", "z_range"] + (["intrinsics"] if self.intrinsics is not None
-                                                                    else [])
+        keys = ["image", "x0", "x_gt", "depth_stats", "z_range"] + [
+            k for k in ("intrinsics", "gravity") if getattr(self, k) is not None]
         return {k: torch.as_tensor(getattr(self, k), dtype=torch.float32, device=device) for k in keys}
 
 
@@ -71,6 +73,11 @@ class ResimTrainSettings:
     keep: str = "best"
     """Which networks ``train`` returns: "best" (those of the epoch with the lowest validation L2 of G;
     past epoch 200 only the adversarial loss drives G and nothing anchors it to the truth) or "last"."""
+    energy_weight: float = 3.0
+    """Weight of a physics term the paper does not have: G is penalised for every rise of the ball's
+    mechanical energy above its start along its output (``nets.energy_rise``, J/kg). 0 is the paper's
+    G loss. On paper10k (80 epochs, best epoch kept) weights 0, 1, 3 and 10 gave a validation L2 of
+    0.077, 0.076, 0.076 and 0.080 m^2, with 87%, 5%, 2.4% and 0.6% of G's outputs gaining energy."""
     net: ResimConfig = ResimConfig()
 
 
@@ -130,7 +137,7 @@ def train(train_data: ResimData, val_data: ResimData, work_dir: str | Path,
         sums: dict[str, list[float]] = {}
         for idx in _batches(len(train_data), settings.batch_size, rng):
             b = {k: v[idx] for k, v in tr.items()}
-            for k, v in _step(nets, opts, b, w).items():
+            for k, v in _step(nets, opts, b, w, settings.energy_weight).items():
                 sums.setdefault(k, []).append(v)
         row = {"epoch": epoch + 1, "l2_weight": w, **{k: float(np.mean(v)) for k, v in sums.items()},
                **{f"val_{k}": v for k, v in validate(nets, va).items()}, "seconds": time.time() - t0}
@@ -151,7 +158,7 @@ def train(train_data: ResimData, val_data: ResimData, work_dir: str | Path,
     return nets, history
 
 
-def _step(nets, opts, b, w: float) -> dict[str, float]:
+def _step(nets, opts, b, w: float, energy_weight: float = 0.0) -> dict[str, float]:
     G, D, H = nets["G"], nets["D"], nets["H"]
     out = {}
     # Discriminator: ground truth is plausible, G's correction of X0 is not (equation 4).
@@ -169,6 +176,12 @@ def _step(nets, opts, b, w: float) -> dict[str, float]:
     adv = F.binary_cross_entropy_with_logits(logit, torch.ones_like(logit))
     l2 = ((xg - b["x_gt"]) ** 2).sum(-1).mean()
     g_loss = adv + w * l2 * 100.0  # x100: metres^2 are small; keeps the two terms comparable early on
+    if energy_weight:
+        if "gravity" not in b:
+            raise InputError("the energy term needs each sample's gravity in the training data")
+        rise = energy_rise(xg, b["gravity"]).mean()
+        g_loss = g_loss + energy_weight * rise
+        out["g_energy_rise"] = rise.item()
     opts["G"].zero_grad(set_to_none=True)
     g_loss.backward()
     opts["G"].step()
@@ -202,13 +215,18 @@ def regression_io(name: str, b: dict[str, torch.Tensor]) -> tuple[torch.Tensor, 
 
 @torch.no_grad()
 def validate(nets, v: dict[str, torch.Tensor]) -> dict[str, float]:
-    """Mean L2 (3D, m^2 summed over xyz, averaged over time) of G(X0) and of X0 itself, and H's loss."""
+    """Mean L2 (3D, m^2 summed over xyz, averaged over time) of G(X0) and of X0 itself, and H's loss;
+    with gravity, also the share of G's outputs that gain energy (the evaluation's speed-gain test)."""
     for n in nets.values():
         n.eval()
     g = nets["G"](v["image"], v["x0"], torch.zeros(len(v["x0"]), 1, device=v["x0"].device))
     out = {"g_l2": float(((g - v["x_gt"]) ** 2).sum(-1).mean()),
            "x0_l2": float(((v["x0"] - v["x_gt"]) ** 2).sum(-1).mean()),
            "h_loss": float(((nets["H"](v["image"], v["depth_stats"], g) - v["z_range"]) ** 2).mean())}
+    if "gravity" in v:
+        from ..evaluate.trajectory_metrics import speed_gain
+
+        out["g_gain_rate"] = float(np.mean(speed_gain(g.cpu().numpy(), v["gravity"].cpu().numpy())))
     for n in nets.values():
         n.train()
     return out
@@ -281,8 +299,8 @@ def resim_split(folders, split: str) -> ResimData:
     for f in folders:
         require_annotation(f)
         s = load_samples(f, split=split, annotation=ANNOTATION,
-                         fields=["trajectory", "depth", "intrinsics", "trajectory0", "depth0", "valid0", "ok",
-                                 "encoding"])
+                         fields=["trajectory", "depth", "intrinsics", "gravity", "trajectory0", "depth0", "valid0",
+                                 "ok", "encoding"])
         if "encoding" not in s:
             raise InputError("its learned annotation has no image encodings (made by an older version); "
                              "delete annot/learned and annotate again", path=f)
@@ -294,11 +312,11 @@ def resim_split(folders, split: str) -> ResimData:
         K = np.concatenate([s["intrinsics"][keep], np.tile([w, h], (int(keep.sum()), 1))], 1)
         parts.append(ResimData(s["encoding"][keep].astype(np.float32), s["trajectory0"][keep].astype(np.float32),
                                s["trajectory"][keep].astype(np.float32), stats, z_range.astype(np.float32),
-                               K.astype(np.float32)))
+                               K.astype(np.float32), s["gravity"][keep].astype(np.float32)))
     if not sum(len(p) for p in parts):
         raise InputError(f"the {split} split has no usable samples", path=folders[0])
     return ResimData(*(np.concatenate([getattr(p, k) for p in parts])
-                       for k in ("image", "x0", "x_gt", "depth_stats", "z_range", "intrinsics")))
+                       for k in ("image", "x0", "x_gt", "depth_stats", "z_range", "intrinsics", "gravity")))
 
 
 def _depth_stats(z: np.ndarray, valid: np.ndarray) -> np.ndarray:
@@ -339,7 +357,11 @@ def train_from_dataset(folders, *, work_dir: str | Path, out: str | Path,
                      "wall_seconds": round(time.time() - t0, 1),
                      "seconds_per_epoch": round(float(np.mean([h["seconds"] for h in history])), 3),
                      "losses": "equation 4 (adversarial) + 100 x L2 weighted 1 - 0.005 epoch (zero from 200); "
-                               "H: L2 on (Z_min, Z_max)"},
+                               "H: L2 on (Z_min, Z_max)"
+                               + (f"; plus {settings.energy_weight} x the summed rises of G's output's mechanical "
+                                  "energy (J/kg), a physics term the paper does not have"
+                                  if settings.energy_weight else ""),
+                     "energy_weight": settings.energy_weight},
         "kept": {"rule": settings.keep, "epoch": kept["epoch"],
                  "note": "the shipped networks are those of this epoch (lowest validation L2 of G)"
                  if settings.keep == "best" else "the networks of the last epoch"},
