@@ -109,6 +109,9 @@ def _resimulate(cfg: ShotConfig, rgb, Kw: Intrinsics, depth: DepthMap, geo: Scen
                 simulated: Trajectory):
     """Equation 3, X' = G(I, S(H(I, Z0, X0), rho)), or the part of it ``cfg.resim`` asks for.
 
+    In ``full``, a correction by G that gains the ball energy is not shown: the
+    simulation on H's depth (the paper's DepNet) is kept, and ``info`` says so.
+
     Returns the final trajectory (physics rate past 1.5 s), the geometry and depth
     it lives in (the corrected ones, when H ran) and a record of what changed.
     """
@@ -153,7 +156,14 @@ def _resimulate(cfg: ShotConfig, rgb, Kw: Intrinsics, depth: DepthMap, geo: Scen
     x = rs.update_trajectory(models, encoding, rs.network_states(sim1), float(rng.standard_normal()))
     x, moved = rs.push_out_of_mesh(x, geo1.vertices, geo1.faces, cfg.ball.radius, geo1.floor)
     info["pushed_out_m"] = round(float(moved.max()), 4)
-    info["energy_rise_J_per_kg"] = round(rs.energy_rise_of(x, geo1.gravity), 3)
+    rise = rs.energy_rise_of(x, geo1.gravity)
+    info["energy_rise_J_per_kg"] = round(rise, 3)
+    if cfg.resim == "full" and rise > rs.ENERGY_RISE_LIMIT:
+        # A ball cannot gain energy: G's correction is not physical here (a throw unlike those it was
+        # trained on, say), and the re-simulation on H's corrected depth is the best physical answer left.
+        info["fallback"] = (f"G's correction gains {rise:.2f} J/kg of energy (limit {rs.ENERGY_RISE_LIMIT}): "
+                            "the simulation on H's corrected depth is kept")
+        return sim1, geo1, depth1, info
     corrected = rs.corrected_trajectory(x, geo1.gravity, cfg.ball.radius, sim1.orientation[0], launch.spin)
     if cfg.physics.duration > corrected.t[-1] + 1e-9:
         rest = replace(cfg.physics, duration=cfg.physics.duration - float(corrected.t[-1]))

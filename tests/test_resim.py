@@ -30,7 +30,8 @@ def _data(n=256, seed=0):
     zs = depth_statistics(torch.as_tensor(np.stack([np.linspace(d - 1, d + 2, 50) * s for d, s in zip(depth, scale)]),
                                           dtype=torch.float32)).numpy()
     K = np.tile(np.array([[100.0, 100.0, 80.0, 60.0, 160.0, 120.0]], np.float32), (n, 1))
-    return ResimData(image, x0, x_gt, zs, z_true, K)
+    gravity = np.tile(np.array([[0.0, 9.81, 0.0]], np.float32), (n, 1))  # camera y points down
+    return ResimData(image, x0, x_gt, zs, z_true, K, gravity)
 
 
 def test_l2_weight_schedule_is_exactly_one_minus_half_a_percent_per_epoch():
@@ -103,12 +104,11 @@ def test_training_with_the_energy_term_logs_it_and_needs_gravity(tmp_path):
     s = ResimTrainSettings(epochs=3, batch_size=64, lr=1e-3, net=CFG, device="cpu", energy_weight=3.0)
     from bouncecomp.errors import InputError
 
-    with pytest.raises(InputError, match="gravity"):
-        train(data, val, tmp_path / "a", s)
-    g = np.tile([[0.0, 9.81, 0.0]], (len(data), 1)).astype(np.float32)
-    data.gravity, val.gravity = g, g[:len(val)]
     _, hist = train(data, val, tmp_path / "b", s)
     assert all(np.isfinite(h["g_energy_rise"]) and 0 <= h["val_g_gain_rate"] <= 1 for h in hist)
+    data.gravity = None
+    with pytest.raises(InputError, match="gravity"):
+        train(data, val, tmp_path / "a", s)
 
 
 def test_rescale_depth_maps_the_range():
@@ -183,7 +183,10 @@ def _shot(photo, **kw):
     return compose(photo, cfg, render=False)
 
 
-def test_every_mode_runs_and_full_differs_from_off(tiny_models, tmp_path):
+def test_every_mode_runs_and_full_differs_from_off(tiny_models, tmp_path, monkeypatch):
+    from bouncecomp.resim import resimulate
+
+    monkeypatch.setattr(resimulate, "ENERGY_RISE_LIMIT", np.inf)  # the random G gains energy: show it anyway
     photo = _photo(tmp_path)
     off = _shot(photo, resim="off")
     full = _shot(photo, resim="full")
@@ -192,9 +195,20 @@ def test_every_mode_runs_and_full_differs_from_off(tiny_models, tmp_path):
     assert not np.allclose(full.frames.position, off.frames.position)
     assert np.isfinite(full.frames.position).all()
     assert full.resim["mode"] == "full" and "depth_range_m" in full.resim and "pushed_out_m" in full.resim
-    assert full.resim["energy_rise_J_per_kg"] >= 0
+    assert full.resim["energy_rise_J_per_kg"] > 0 and "fallback" not in full.resim
     for mode in ("traj", "depth"):
         assert _shot(photo, resim=mode).resim["mode"] == mode
+
+
+def test_full_keeps_the_simulation_on_h_depth_when_g_gains_energy(tiny_models, tmp_path):
+    """The random tiny G makes the ball gain energy: full then shows DepNet's physical trajectory."""
+    from bouncecomp.resim import resimulate
+
+    photo = _photo(tmp_path)
+    full, depth = _shot(photo, resim="full"), _shot(photo, resim="depth")
+    assert full.resim["energy_rise_J_per_kg"] > resimulate.ENERGY_RISE_LIMIT
+    assert "gains" in full.resim["fallback"]
+    np.testing.assert_array_equal(full.frames.position, depth.frames.position)
 
 
 def test_same_seed_same_trajectory_other_seed_other(tiny_models, tmp_path):

@@ -112,10 +112,12 @@ def _simulate_on(z, valid, K, cfg: ShotConfig, launch, seed: int, states: int, h
 
 
 def run_methods(s: dict, i: int, *, prior: np.ndarray, equalise, regressions: dict, synth_cfg,
-                only: Optional[set] = None) -> dict:
+                only: Optional[set] = None, fallbacks: Optional[set] = None) -> dict:
     """Every row's (T, 3) trajectory for sample ``i`` (``2D regression``: (T, 2) normalised pixels).
 
     ``only`` limits the simulated rows (DepthEq + fwdS., DepNet, TrajNet, Ours) to those named.
+    ``fallbacks``, when given, receives the names of the rows whose product run did not show G's
+    correction (it gained energy: ``pipeline._resimulate``).
     A method whose simulation fails on this sample gives NaN (counted, left out of its means).
     """
     import torch
@@ -168,8 +170,10 @@ def run_methods(s: dict, i: int, *, prior: np.ndarray, equalise, regressions: di
         if name not in want:
             continue
         try:
-            traj, *_ = _resimulate(replace(cfg, resim=mode), rgb, K, depth, geo0, launch, sim0)
+            traj, _, _, info = _resimulate(replace(cfg, resim=mode), rgb, K, depth, geo0, launch, sim0)
             out[name] = network_states(traj)
+            if fallbacks is not None and "fallback" in info:
+                fallbacks.add(name)
         except BouncecompError:
             out[name] = nan
     return out
@@ -397,8 +401,9 @@ def _score_sample(i: int) -> dict[str, dict]:
     gravity = s["gravity"][i].astype(np.float64)
     radius = float(s["ball_params"][i][0])
     kvec = (K.fx, K.fy, K.cx, K.cy, K.width, K.height)
+    fell_back: set = set()
     trajs = run_methods(s, i, prior=w["prior"], equalise=w["equalise"], regressions=w["regressions"],
-                        synth_cfg=w["synth_cfg"])
+                        synth_cfg=w["synth_cfg"], fallbacks=fell_back)
     verts, faces, lo, hi = w["room"].get(int(s["scene_id"][i]), s["cam_to_room"][i])
     floor = (s["floor_plane"][i][:3], float(s["floor_plane"][i][3]))
     perc = perceptual_losses(w["encoder"], s["rgb"][i], s["depth"][i].astype(np.float32), K, radius, trajs, gt,
@@ -416,7 +421,7 @@ def _score_sample(i: int) -> dict[str, dict]:
         out[m] = {"l2_2d": float(tm.l2_2d(x, gt, kvec)) if ok else np.nan,
                   "l2_3d": float(tm.l2_3d(x, gt)) if ok else np.nan,
                   "first_bounce": float(tm.first_bounce_diff(x, gt, gravity)) if ok else np.nan,
-                  "perceptual": perc[m], "failed": float(not ok),
+                  "perceptual": perc[m], "failed": float(not ok), "fell_back": float(m in fell_back),
                   **plausibility(x, radius, gravity, verts, faces, floor, lo, hi, s["cam_to_room"][i])}
     out[GROUND_TRUTH] = plausibility(gt, radius, gravity, verts, faces, floor, lo, hi, s["cam_to_room"][i])
     return out
@@ -457,6 +462,7 @@ def _summarise(per, settings: EvalSettings, *, n: int, skipped: int, folder: Pat
         row["ci"] = ci
         row["plausibility"] = _plausibility_summary(vals, settings) if "penetration" in vals else None
         row["failed"] = int(np.nansum(vals.get("failed", [0])))
+        row["fell_back"] = int(np.nansum(vals.get("fell_back", [0])))
         rows.append(row)
     gt = {"method": GROUND_TRUTH, "plausibility": _plausibility_summary(per[GROUND_TRUTH], settings)}
     return {"rows": rows, "ground_truth": gt, "n": n, "skipped": skipped, "split": settings.split,
@@ -514,7 +520,11 @@ def markdown(result: dict) -> str:
         m = row["method"]
         lines.append(f"| {m} | {cell(row, 'l2_2d')} | {cell(row, 'l2_3d')} | {cell(row, 'perceptual')} | "
                      f"{cell(row, 'first_bounce')} | {paper(m, 0)} / {paper(m, 1)} / {paper(m, 2)} |")
-    lines += ["", _verdict(result), "",
+    ours = next(r for r in result["rows"] if r["method"] == "Ours")
+    fell = (f"Ours is the product's `--resim full`: where G's correction gains the ball energy it keeps the "
+            f"simulation on H's depth, as DepNet does; that happened on {ours.get('fell_back', 0)} of "
+            f"{result['n']} samples.")
+    lines += ["", _verdict(result), "", fell, "",
               "Plausibility against the true scene (rates; ground truth for reference)", "",
               "| Method | Penetration > 10% r | Mid-air bounces | Ends outside the room | Speed gain |",
               "|---|---|---|---|---|"]

@@ -22,6 +22,9 @@ from ..trajectory import Trajectory
 from .nets import HZ, T, DepthCorrection, ResimConfig, TrajectoryUpdate, depth_statistics, rescale_depth
 
 MODES = ("full", "traj", "depth", "off")
+ENERGY_RISE_LIMIT = 0.25
+"""J/kg (``energy_rise_of``; about 2.5 cm of height summed over the clip): ``full`` keeps the
+simulation on H's corrected depth instead of G's correction when that gains more energy than this."""
 NAMES = {"G": "resim_G.safetensors", "H": "resim_H.safetensors"}
 
 
@@ -194,6 +197,6 @@ def continue_launch(traj: Trajectory, spin: np.ndarray):
     return Launch(traj.position[-1].copy(), v, np.asarray(spin, float))
 
 
-__all__ = ["MODES", "ResimModels", "bounce_states", "concat", "continue_launch", "correct_depth_range",
+__all__ = ["ENERGY_RISE_LIMIT", "MODES", "ResimModels", "bounce_states", "concat", "continue_launch", "correct_depth_range",
            "corrected_trajectory", "energy_rise_of", "load_models", "models_available", "network_states", "push_out_of_mesh",
            "rescale_depth", "rolling_orientation", "update_trajectory"]
