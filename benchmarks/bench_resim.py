@@ -41,7 +41,8 @@ def main() -> None:
         return ResimData(rng.normal(size=(n, cfg.image_size)).astype(np.float32), x,
                          x + rng.normal(0, 0.05, x.shape).astype(np.float32),
                          rng.normal(size=(n, DEPTH_STATS)).astype(np.float32),
-                         np.abs(rng.normal(3, 1, (n, 2))).astype(np.float32), K)
+                         np.abs(rng.normal(3, 1, (n, 2))).astype(np.float32), K,
+                         np.tile(np.array([[0.0, 9.2, 3.4]], np.float32), (n, 1)))
 
     tr, va = data(args.samples, 0), data(args.val, 1)
     settings = ResimTrainSettings(epochs=args.epochs, device="cpu", baselines=args.baselines, net=cfg)

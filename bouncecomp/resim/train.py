@@ -161,17 +161,17 @@ def train(train_data: ResimData, val_data: ResimData, work_dir: str | Path,
 def _step(nets, opts, b, w: float, energy_weight: float = 0.0) -> dict[str, float]:
     G, D, H = nets["G"], nets["D"], nets["H"]
     out = {}
-    # Discriminator: ground truth is plausible, G's correction of X0 is not (equation 4).
-    with torch.no_grad():
-        fake = G(b["image"], b["x0"])
-    real_logit, fake_logit = D(b["image"], b["x_gt"]), D(b["image"], fake)
-    d_loss = (F.binary_cross_entropy_with_logits(real_logit, torch.ones_like(real_logit))
-              + F.binary_cross_entropy_with_logits(fake_logit, torch.zeros_like(fake_logit)))
+    # G's correction of X0, once: D trains on it detached, then G is scored by the updated D.
+    xg = G(b["image"], b["x0"])
+    # Discriminator: ground truth is plausible, G's correction of X0 is not (equation 4). One batch of both.
+    n = len(xg)
+    logits = D(torch.cat([b["image"], b["image"]]), torch.cat([b["x_gt"], xg.detach()]))
+    d_loss = (F.binary_cross_entropy_with_logits(logits[:n], torch.ones_like(logits[:n]))
+              + F.binary_cross_entropy_with_logits(logits[n:], torch.zeros_like(logits[n:])))
     opts["D"].zero_grad(set_to_none=True)
     d_loss.backward()
     opts["D"].step()
     # Generator: fool D, plus the decaying L2 to the ground truth.
-    xg = G(b["image"], b["x0"])
     logit = D(b["image"], xg)
     adv = F.binary_cross_entropy_with_logits(logit, torch.ones_like(logit))
     l2 = ((xg - b["x_gt"]) ** 2).sum(-1).mean()
