@@ -138,6 +138,25 @@ def test_tiny_training_lowers_g_l2_and_h_loss_and_resumes(tmp_path):
     assert [h["epoch"] for h in hist if h["kept"]] == [best["epoch"]]
     for n in (nets, nets2):
         assert validate(n, val.tensors("cpu"))["g_l2"] == pytest.approx(best["val_g_l2"], rel=1e-5)
+    # Each baseline is kept at its own best validation epoch.
+    for name in ("regression3d", "regression2d"):
+        b = min(hist, key=lambda h: h[f"val_{name}_l2"])
+        assert [h["epoch"] for h in hist if h[f"kept_{name}"]] == [b["epoch"]]
+        for n in (nets, nets2):
+            assert validate(n, val.tensors("cpu"))[f"{name}_l2"] == pytest.approx(b[f"val_{name}_l2"], rel=1e-5)
+
+
+def test_projected_coordinates_are_clipped_to_the_evaluations_reach():
+    from bouncecomp.evaluate.trajectory_metrics import UV_REACH
+    from bouncecomp.resim.nets import UV_REACH as NET_REACH, project_uv
+
+    assert NET_REACH == UV_REACH
+    K = torch.tensor([[100.0, 100.0, 80.0, 60.0, 160.0, 120.0]])
+    x = torch.tensor([[[0.0, 0.0, 2.0], [1.0, -1.0, 1e-4], [-1.0, 0.5, -0.5]]])  # centre, near the plane, behind
+    uv = project_uv(x, K)
+    torch.testing.assert_close(uv[0, 0], torch.tensor([0.5, 0.5]))
+    assert (uv >= UV_REACH[0]).all() and (uv <= UV_REACH[1]).all()
+    assert uv[0, 1, 0] == UV_REACH[1] and uv[0, 1, 1] == UV_REACH[0]
 
 
 @pytest.fixture

@@ -128,11 +128,18 @@ class Regression(nn.Module):
         return start[:, :1] + self.decode(torch.cat([h, image], 1)).view(len(x0), T, self.dims)
 
 
+UV_REACH = (-1.0, 2.0)
+"""``project_uv`` clips to this, as the evaluation's 2D L2 does (``trajectory_metrics.UV_REACH``): a state
+near the camera plane would otherwise project to millions and swamp the 2D baseline's loss."""
+
+
 def project_uv(x: torch.Tensor, intrinsics: torch.Tensor) -> torch.Tensor:
-    """(B, T, 3) camera points, (B, 6) fx, fy, cx, cy, width, height -> (B, T, 2) image coordinates / size."""
+    """(B, T, 3) camera points, (B, 6) fx, fy, cx, cy, width, height -> (B, T, 2) image coordinates / size,
+    clipped to ``UV_REACH`` (off-screen counts as at most one image size beyond the edge)."""
     fx, fy, cx, cy, w, h = (intrinsics[:, i, None] for i in range(6))
     z = x[..., 2].clamp_min(1e-3)
-    return torch.stack([(fx * x[..., 0] / z + cx) / w, (fy * x[..., 1] / z + cy) / h], -1)
+    uv = torch.stack([(fx * x[..., 0] / z + cx) / w, (fy * x[..., 1] / z + cy) / h], -1)
+    return uv.clamp(*UV_REACH)
 
 
 def depth_statistics(z: torch.Tensor) -> torch.Tensor:

@@ -71,8 +71,9 @@ class ResimTrainSettings:
     baselines: bool = False
     """Also train the 2D and 3D regression baselines with the same budget."""
     keep: str = "best"
-    """Which networks ``train`` returns: "best" (those of the epoch with the lowest validation L2 of G;
-    past epoch 200 only the adversarial loss drives G and nothing anchors it to the truth) or "last"."""
+    """Which networks ``train`` returns: "best" (G, D and H of the epoch with the lowest validation L2 of
+    G, past epoch 200 only the adversarial loss drives G and nothing anchors it to the truth; each
+    baseline of its own best validation epoch) or "last"."""
     energy_weight: float = 3.0
     """Weight of a physics term the paper does not have: G is penalised for every rise of the ball's
     mechanical energy above its start along its output (``nets.energy_rise``, J/kg). 0 is the paper's
@@ -117,6 +118,7 @@ def train(train_data: ResimData, val_data: ResimData, work_dir: str | Path,
     history: list[dict] = []
     start = 0
     best: dict = {"epoch": 0, "val_g_l2": float("inf"), "nets": {}}
+    best_baselines: dict = {}  # name -> {"epoch", "val", "state"}
     ckpt = work / CHECKPOINT
     if ckpt.is_file():
         state = torch.load(ckpt, map_location=dev, weights_only=True)
@@ -128,6 +130,7 @@ def train(train_data: ResimData, val_data: ResimData, work_dir: str | Path,
         start, history = int(state["epoch"]), json.loads(state["history"])
         best = {"epoch": int(state["best_epoch"]), "val_g_l2": float(state["best_val_g_l2"]),
                 "nets": state["best_nets"]}
+        best_baselines = state.get("best_baselines", {})
         log.info("resuming re-simulation training at epoch %d", start)
     tr, va = train_data.tensors(dev), val_data.tensors(dev)
     for epoch in range(start, settings.epochs):
@@ -144,18 +147,32 @@ def train(train_data: ResimData, val_data: ResimData, work_dir: str | Path,
         history.append(row)
         if row["val_g_l2"] < best["val_g_l2"]:
             best = {"epoch": epoch + 1, "val_g_l2": row["val_g_l2"],
-                    "nets": {k: {n: t.detach().clone() for n, t in v.state_dict().items()} for k, v in nets.items()}}
+                    "nets": {k: _copy(v) for k, v in nets.items() if k in ("G", "D", "H")}}
+        for name in BASELINES:
+            if name in nets and row[f"val_{name}_l2"] < best_baselines.get(name, {}).get("val", float("inf")):
+                best_baselines[name] = {"epoch": epoch + 1, "val": row[f"val_{name}_l2"], "state": _copy(nets[name])}
         if (epoch + 1) % 10 == 0 or epoch + 1 == settings.epochs:
-            _save_checkpoint(ckpt, nets, opts, epoch + 1, history, cfg, best)
+            _save_checkpoint(ckpt, nets, opts, epoch + 1, history, cfg, best, best_baselines)
             _write_log(work, history)
         if on_epoch:
             on_epoch(row)
     if settings.keep == "best" and best["nets"]:
-        for k, v in nets.items():
-            v.load_state_dict(best["nets"][k])
+        for k, v in best["nets"].items():
+            nets[k].load_state_dict(v)
+        for k, b in best_baselines.items():
+            nets[k].load_state_dict(b["state"])
     for h in history:
         h["kept"] = settings.keep == "best" and h["epoch"] == best["epoch"]
+        for k, b in best_baselines.items():
+            h[f"kept_{k}"] = settings.keep == "best" and h["epoch"] == b["epoch"]
     return nets, history
+
+
+BASELINES = ("regression3d", "regression2d")
+
+
+def _copy(net) -> dict:
+    return {n: t.detach().clone() for n, t in net.state_dict().items()}
 
 
 def _step(nets, opts, b, w: float, energy_weight: float = 0.0) -> dict[str, float]:
@@ -192,7 +209,7 @@ def _step(nets, opts, b, w: float, energy_weight: float = 0.0) -> dict[str, floa
     h_loss.backward()
     opts["H"].step()
     out.update(d_loss=d_loss.item(), g_adv=adv.item(), g_l2=l2.item(), h_loss=h_loss.item())
-    for name in ("regression3d", "regression2d"):
+    for name in BASELINES:
         if name in nets:
             x0, gt = regression_io(name, b)
             pred = nets[name](b["image"], x0)
@@ -223,6 +240,10 @@ def validate(nets, v: dict[str, torch.Tensor]) -> dict[str, float]:
     out = {"g_l2": float(((g - v["x_gt"]) ** 2).sum(-1).mean()),
            "x0_l2": float(((v["x0"] - v["x_gt"]) ** 2).sum(-1).mean()),
            "h_loss": float(((nets["H"](v["image"], v["depth_stats"], g) - v["z_range"]) ** 2).mean())}
+    for name in BASELINES:
+        if name in nets:
+            x0, gt = regression_io(name, v)
+            out[f"{name}_l2"] = float(((nets[name](v["image"], x0) - gt) ** 2).sum(-1).mean())
     if "gravity" in v:
         from ..evaluate.trajectory_metrics import speed_gain
 
@@ -232,12 +253,14 @@ def validate(nets, v: dict[str, torch.Tensor]) -> dict[str, float]:
     return out
 
 
-def _save_checkpoint(path: Path, nets, opts, epoch: int, history, cfg: ResimConfig, best: dict) -> None:
+def _save_checkpoint(path: Path, nets, opts, epoch: int, history, cfg: ResimConfig, best: dict,
+                     best_baselines: dict) -> None:
     tmp = path.with_suffix(".tmp")
     torch.save({"nets": {k: n.state_dict() for k, n in nets.items()},
                 "opts": {k: o.state_dict() for k, o in opts.items()},
                 "epoch": epoch, "history": json.dumps(history), "config": cfg.to_dict(),
-                "best_epoch": best["epoch"], "best_val_g_l2": best["val_g_l2"], "best_nets": best["nets"]}, tmp)
+                "best_epoch": best["epoch"], "best_val_g_l2": best["val_g_l2"], "best_nets": best["nets"],
+                "best_baselines": best_baselines}, tmp)
     tmp.replace(path)
 
 
@@ -363,12 +386,16 @@ def train_from_dataset(folders, *, work_dir: str | Path, out: str | Path,
                                   if settings.energy_weight else ""),
                      "energy_weight": settings.energy_weight},
         "kept": {"rule": settings.keep, "epoch": kept["epoch"],
-                 "note": "the shipped networks are those of this epoch (lowest validation L2 of G)"
-                 if settings.keep == "best" else "the networks of the last epoch"},
+                 "baselines": {k: next((h["epoch"] for h in history if h.get(f"kept_{k}")), None)
+                               for k in BASELINES if k in nets},
+                 "note": "G and H are those of this epoch (lowest validation L2 of G), each baseline that of its "
+                         "own lowest validation L2" if settings.keep == "best" else "the networks of the last epoch"},
         "final": {k: (round(v, 6) if isinstance(v, float) else v) for k, v in history[-1].items()},
         "at_kept_epoch": {k: (round(v, 6) if isinstance(v, float) else v) for k, v in kept.items()},
         "validation": {"l2_3d_G": kept["val_g_l2"], "l2_3d_uncorrected": kept["val_x0_l2"],
-                       "h_loss": kept["val_h_loss"],
+                       "h_loss": kept["val_h_loss"], "gain_rate_G": kept.get("val_g_gain_rate"),
+                       **{f"l2_{k}": next((h for h in history if h.get(f"kept_{k}")), history[-1])[f"val_{k}_l2"]
+                          for k in BASELINES if k in nets},
                        "note": "mean over time of the squared 3D distance (m^2) to the ground truth, z = 0"},
         "reproduce": command,
         "licence": "MIT, like the code: trained only on data this project generates",
