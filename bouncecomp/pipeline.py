@@ -109,8 +109,8 @@ def _resimulate(cfg: ShotConfig, rgb, Kw: Intrinsics, depth: DepthMap, geo: Scen
                 simulated: Trajectory):
     """Equation 3, X' = G(I, S(H(I, Z0, X0), rho)), or the part of it ``cfg.resim`` asks for.
 
-    In ``full``, a correction by G that gains the ball energy is not shown: the
-    simulation on H's depth (the paper's DepNet) is kept, and ``info`` says so.
+    In ``full``, a correction by G that gains the ball energy is kept only up to
+    where the gain starts, and the ball is simulated on from there; ``info`` says so.
 
     Returns the final trajectory (physics rate past 1.5 s), the geometry and depth
     it lives in (the corrected ones, when H ran) and a record of what changed.
@@ -156,18 +156,29 @@ def _resimulate(cfg: ShotConfig, rgb, Kw: Intrinsics, depth: DepthMap, geo: Scen
     x = rs.update_trajectory(models, encoding, rs.network_states(sim1), float(rng.standard_normal()))
     x, moved = rs.push_out_of_mesh(x, geo1.vertices, geo1.faces, cfg.ball.radius, geo1.floor)
     info["pushed_out_m"] = round(float(moved.max()), 4)
-    rise = rs.energy_rise_of(x, geo1.gravity)
+    rise = float(rs.energy_excess_of(x, geo1.gravity).sum())
     info["energy_rise_J_per_kg"] = round(rise, 3)
     if cfg.resim == "full" and rise > rs.ENERGY_RISE_LIMIT:
-        # A ball cannot gain energy: G's correction is not physical here (a throw unlike those it was
-        # trained on, say), and the re-simulation on H's corrected depth is the best physical answer left.
-        info["fallback"] = (f"G's correction gains {rise:.2f} J/kg of energy (limit {rs.ENERGY_RISE_LIMIT}): "
-                            "the simulation on H's corrected depth is kept")
-        return sim1, geo1, depth1, info
+        # A ball cannot gain energy: past the point where G's correction starts to, it is not physical
+        # (a throw unlike those G was trained on, say). Keep the motion up to there and simulate on.
+        keep = rs.physical_prefix(x, geo1.gravity)
+        if keep < 3:
+            info["fallback"] = (f"G's correction gains {rise:.2f} J/kg of energy from its start: the simulation "
+                                "on H's corrected depth is kept")
+            return sim1, geo1, depth1, info
+        x = x[:keep]
+        info["fallback"] = (f"G's correction gains {rise:.2f} J/kg of energy (limit {rs.ENERGY_RISE_LIMIT}): it is "
+                            f"kept to {(keep - 1) / rs.HZ:.2f} s, where the gain starts, and simulated on from there")
     corrected = rs.corrected_trajectory(x, geo1.gravity, cfg.ball.radius, sim1.orientation[0], launch.spin)
     if cfg.physics.duration > corrected.t[-1] + 1e-9:
         rest = replace(cfg.physics, duration=cfg.physics.duration - float(corrected.t[-1]))
-        tail, _ = simulate(geo1, cfg.ball, cfg.surface, rs.continue_launch(corrected, launch.spin), rest)
+        try:
+            tail, _ = simulate(geo1, cfg.ball, cfg.surface, rs.continue_launch(corrected, launch.spin), rest)
+        except ShotError as exc:
+            if "fallback" not in info:
+                raise
+            info["fallback"] += f"; that failed ({exc}), so the simulation on H's corrected depth is kept"
+            return sim1, geo1, depth1, info
         corrected = rs.concat(corrected, tail)
     return corrected, geo1, depth1, info
 

@@ -219,15 +219,31 @@ def test_every_mode_runs_and_full_differs_from_off(tiny_models, tmp_path, monkey
         assert _shot(photo, resim=mode).resim["mode"] == mode
 
 
-def test_full_keeps_the_simulation_on_h_depth_when_g_gains_energy(tiny_models, tmp_path):
-    """The random tiny G makes the ball gain energy: full then shows DepNet's physical trajectory."""
+def test_full_keeps_g_only_up_to_where_the_ball_gains_energy(tiny_models, tmp_path):
+    """The random tiny G makes the ball gain energy: full keeps its correction up to there, then simulates."""
     from bouncecomp.resim import resimulate
 
     photo = _photo(tmp_path)
-    full, depth = _shot(photo, resim="full"), _shot(photo, resim="depth")
+    full = _shot(photo, resim="full", duration=3.0)
     assert full.resim["energy_rise_J_per_kg"] > resimulate.ENERGY_RISE_LIMIT
     assert "gains" in full.resim["fallback"]
-    np.testing.assert_array_equal(full.frames.position, depth.frames.position)
+    assert full.frames.t[-1] == pytest.approx(3.0) and np.isfinite(full.frames.position).all()
+    # G's 20 Hz states up to where the gain starts, then the simulation at the physics rate.
+    kept = float(full.resim["fallback"].split("kept to ")[1].split(" s")[0])
+    t = full.trajectory.t
+    head = t[t <= kept + 1e-9]
+    assert 0 < kept < 1.45 and np.allclose(np.diff(head), 1 / 20)
+    assert np.allclose(np.diff(t[len(head):]), 1 / 240)
+
+
+def test_physical_prefix_ends_before_the_first_interval_that_gains_energy():
+    from bouncecomp.resim.resimulate import physical_prefix
+
+    x = _flight([0.6, 0.0, 0.0], floor=1.0, e=0.7)[0].numpy().astype(np.float64)
+    g = np.array([0.0, 9.81, 0.0])
+    assert physical_prefix(x, g) == T
+    x[10:, 1] -= 0.3  # the ball jumps 30 cm up between states 9 and 10
+    assert physical_prefix(x, g) == 10
 
 
 def test_same_seed_same_trajectory_other_seed_other(tiny_models, tmp_path):

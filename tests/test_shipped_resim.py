@@ -45,6 +45,9 @@ def test_the_card_says_how_they_were_made():
         assert key in card
     assert card["reproduce"].startswith("bouncecomp train resim")
     assert card["validation"]["l2_3d_G"] < card["validation"]["l2_3d_uncorrected"]
+    assert card["validation"]["l2_3d_G"] < card["validation"]["l2_regression3d"]
+    # Trained with the energy term, few of G's validation outputs gain energy (93% did without it).
+    assert card["training"]["energy_weight"] > 0 and card["validation"]["gain_rate_G"] < 0.15
 
 
 @pytest.fixture(scope="module")
@@ -69,15 +72,21 @@ def test_full_is_closer_to_the_truth_than_off_on_held_out_throws(held_out, model
 
     folder, s = held_out
     cfg = config_from_dict(load_manifest(folder)["config"])
-    off, full = [], []
+    off, full, fell = [], [], set()
     for i in np.flatnonzero(s["ok"]):
-        rows = run_methods(s, i, prior=np.zeros((T, 3)), equalise=None, regressions={}, synth_cfg=cfg, only={"Ours"})
+        fallbacks: set = set()
+        rows = run_methods(s, i, prior=np.zeros((T, 3)), equalise=None, regressions={}, synth_cfg=cfg, only={"Ours"},
+                           fallbacks=fallbacks)
         gt = s["trajectory"][i].astype(np.float64)
         if np.isfinite(rows["Ours"]).all():
             off.append(tm.l2_3d(rows["Depth + fwdS."], gt))
             full.append(tm.l2_3d(rows["Ours"], gt))
+            if fallbacks:
+                fell.add(int(i))
     assert len(full) >= 6
     assert np.mean(full) < np.mean(off)
+    # On throws like those it was trained on, G's correction is physical often enough to be shown.
+    assert len(fell) <= len(full) // 3
 
 
 def test_full_and_off_differ_and_seeds_decide_the_variant(held_out, models, tmp_path):

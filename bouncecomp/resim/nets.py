@@ -149,22 +149,28 @@ def depth_statistics(z: torch.Tensor) -> torch.Tensor:
     return torch.cat([q, lz.min(1, keepdim=True).values, lz.max(1, keepdim=True).values], 1)
 
 
-def energy_rise(x: torch.Tensor, gravity: torch.Tensor, hz: float = HZ, tol: float = 0.05) -> torch.Tensor:
-    """(B, T, 3) trajectories, (B, 3) gravity -> (B,) how far the ball's mechanical energy per unit mass
-    climbs above what it started with (J/kg, summed over the intervals).
+def energy_excess(x: torch.Tensor, gravity: torch.Tensor, hz: float = HZ, tol: float = 0.05) -> torch.Tensor:
+    """(B, T, 3) trajectories, (B, 3) gravity -> (B, T - 2): by how much (J/kg) each interval after the
+    first has more mechanical energy per unit mass than the first, beyond ``tol`` of the first's.
 
     A thrown ball only loses energy (to bounces, rolling, drag), so 0.5 |v|^2 + |g| h
-    never exceeds its first interval's value; ``tol`` of that value is allowed, as in
-    the evaluation's speed-gain test, because chord velocities around a bounce are
-    not exact. Velocity is an interval's chord velocity and h the mean height of its
-    end states, which keeps free flight exactly constant.
+    never exceeds its first interval's value; ``tol`` of that value (measured from the
+    clip's lowest point) is allowed, as in the evaluation's speed-gain test, because
+    chord velocities around a bounce are not exact. Velocity is an interval's chord
+    velocity and h the mean height of its end states, which keeps free flight exactly
+    constant.
     """
     g = gravity.norm(dim=-1, keepdim=True)
     h = (x * (-gravity / g)[:, None]).sum(-1)
     v = torch.diff(x, dim=1) * hz
     e = 0.5 * (v * v).sum(-1) + g * 0.5 * (h[:, 1:] + h[:, :-1])
     e0 = e[:, :1]
-    return torch.relu(e[:, 1:] - e0 - tol * (e0 - g * h.min(1, keepdim=True).values).abs()).sum(1)
+    return torch.relu(e[:, 1:] - e0 - tol * (e0 - g * h.min(1, keepdim=True).values).abs())
+
+
+def energy_rise(x: torch.Tensor, gravity: torch.Tensor, hz: float = HZ, tol: float = 0.05) -> torch.Tensor:
+    """(B,) the summed ``energy_excess`` of each trajectory: zero for every real ball."""
+    return energy_excess(x, gravity, hz, tol).sum(1)
 
 
 def l2_weight(epoch: int) -> float:

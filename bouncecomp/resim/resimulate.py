@@ -23,8 +23,8 @@ from .nets import HZ, T, DepthCorrection, ResimConfig, TrajectoryUpdate, depth_s
 
 MODES = ("full", "traj", "depth", "off")
 ENERGY_RISE_LIMIT = 0.25
-"""J/kg (``energy_rise_of``; about 2.5 cm of height summed over the clip): ``full`` keeps the
-simulation on H's corrected depth instead of G's correction when that gains more energy than this."""
+"""J/kg (``energy_excess_of`` summed; about 2.5 cm of height over the clip): when G's correction gains
+more than this, ``full`` keeps it only up to where the gain starts and simulates on from there."""
 NAMES = {"G": "resim_G.safetensors", "H": "resim_H.safetensors"}
 
 
@@ -95,15 +95,21 @@ def update_trajectory(models: ResimModels, encoding: np.ndarray, x: np.ndarray, 
     return out[0].numpy().astype(np.float64)
 
 
-def energy_rise_of(x: np.ndarray, gravity: np.ndarray) -> float:
-    """(T, 3) 20 Hz states -> how far (J/kg, summed over intervals) their energy climbs above the start's
-    (``nets.energy_rise``): 0 for any real ball."""
+def energy_excess_of(x: np.ndarray, gravity: np.ndarray) -> np.ndarray:
+    """(T, 3) 20 Hz states -> (T - 2,) ``nets.energy_excess`` (J/kg) of intervals 1 ... T - 2."""
     import torch
 
-    from .nets import energy_rise
+    from .nets import energy_excess
 
-    return float(energy_rise(torch.as_tensor(x[None], dtype=torch.float64),
-                             torch.as_tensor(np.asarray(gravity)[None], dtype=torch.float64))[0])
+    return energy_excess(torch.as_tensor(x[None], dtype=torch.float64),
+                         torch.as_tensor(np.asarray(gravity)[None], dtype=torch.float64))[0].numpy()
+
+
+def physical_prefix(x: np.ndarray, gravity: np.ndarray, atol: float = 0.01) -> int:
+    """How many of the (T, 3) states come before the first interval that gains energy (by more than
+    ``atol`` J/kg): the motion up to there can be kept, and simulated on from its last state."""
+    bad = np.flatnonzero(energy_excess_of(x, gravity) > atol)
+    return len(x) if not len(bad) else int(bad[0]) + 2  # interval i + 1 runs from state i + 1 to i + 2
 
 
 def bounce_states(x: np.ndarray, gravity: np.ndarray) -> np.ndarray:
@@ -197,6 +203,6 @@ def continue_launch(traj: Trajectory, spin: np.ndarray):
     return Launch(traj.position[-1].copy(), v, np.asarray(spin, float))
 
 
-__all__ = ["ENERGY_RISE_LIMIT", "MODES", "ResimModels", "bounce_states", "concat", "continue_launch", "correct_depth_range",
-           "corrected_trajectory", "energy_rise_of", "load_models", "models_available", "network_states", "push_out_of_mesh",
+__all__ = ["ENERGY_RISE_LIMIT", "MODES", "physical_prefix", "ResimModels", "bounce_states", "concat", "continue_launch", "correct_depth_range",
+           "corrected_trajectory", "energy_excess_of", "load_models", "models_available", "network_states", "push_out_of_mesh",
            "rescale_depth", "rolling_orientation", "update_trajectory"]
