@@ -521,9 +521,9 @@ def markdown(result: dict) -> str:
         lines.append(f"| {m} | {cell(row, 'l2_2d')} | {cell(row, 'l2_3d')} | {cell(row, 'perceptual')} | "
                      f"{cell(row, 'first_bounce')} | {paper(m, 0)} / {paper(m, 1)} / {paper(m, 2)} |")
     ours = next(r for r in result["rows"] if r["method"] == "Ours")
-    fell = (f"Ours is the product's `--resim full`: where G's correction gains the ball energy it keeps the "
-            f"simulation on H's depth, as DepNet does; that happened on {ours.get('fell_back', 0)} of "
-            f"{result['n']} samples.")
+    fell = (f"Ours is the product's `--resim full`: where G's correction gains the ball energy it keeps it only "
+            f"up to where the gain starts and simulates on from there; that happened on "
+            f"{ours.get('fell_back', 0)} of {result['n']} samples.")
     lines += ["", _verdict(result), "", fell, "",
               "Plausibility against the true scene (rates; ground truth for reference)", "",
               "| Method | Penetration > 10% r | Mid-air bounces | Ends outside the room | Speed gain |",
