@@ -530,7 +530,11 @@ def test_safetensors_round_trip_and_card(tmp_path, monkeypatch):
 # Real data: NYU Depth V2 frames (16-bit mm PNG, 0 = no reading)
 # ---------------------------------------------------------------------------
 def _nyu_dir() -> Path | None:
-    for candidate in (REPO.parent / "shared" / "data" / "real-nyu", Path("/work/shared/data/real-nyu")):
+    """The NYU frames beside the checkout (../shared/data/real-nyu), or BOUNCECOMP_NYU=DIR."""
+    import os
+
+    for candidate in filter(None, (os.environ.get("BOUNCECOMP_NYU"), REPO.parent / "shared" / "data" / "real-nyu")):
+        candidate = Path(candidate)
         if candidate.is_dir() and any(candidate.glob("depth_*.png")):
             return candidate
     return None
