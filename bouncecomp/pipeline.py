@@ -156,12 +156,13 @@ def _resimulate(cfg: ShotConfig, rgb, Kw: Intrinsics, depth: DepthMap, geo: Scen
     x = rs.update_trajectory(models, encoding, rs.network_states(sim1), float(rng.standard_normal()))
     x, moved = rs.push_out_of_mesh(x, geo1.vertices, geo1.faces, cfg.ball.radius, geo1.floor)
     info["pushed_out_m"] = round(float(moved.max()), 4)
-    rise = float(rs.energy_excess_of(x, geo1.gravity).sum())
+    excess = rs.energy_excess_of(x, geo1.gravity)
+    rise = float(excess.sum())
     info["energy_rise_J_per_kg"] = round(rise, 3)
     if cfg.resim == "full" and rise > rs.ENERGY_RISE_LIMIT:
         # A ball cannot gain energy: past the point where G's correction starts to, it is not physical
         # (a throw unlike those G was trained on, say). Keep the motion up to there and simulate on.
-        keep = rs.physical_prefix(x, geo1.gravity)
+        keep = rs.physical_prefix(excess)
         if keep < 3:
             info["fallback"] = (f"G's correction gains {rise:.2f} J/kg of energy from its start: the simulation "
                                 "on H's corrected depth is kept")

@@ -237,13 +237,13 @@ def test_full_keeps_g_only_up_to_where_the_ball_gains_energy(tiny_models, tmp_pa
 
 
 def test_physical_prefix_ends_before_the_first_interval_that_gains_energy():
-    from bouncecomp.resim.resimulate import physical_prefix
+    from bouncecomp.resim.resimulate import energy_excess_of, physical_prefix
 
     x = _flight([0.6, 0.0, 0.0], floor=1.0, e=0.7)[0].numpy().astype(np.float64)
     g = np.array([0.0, 9.81, 0.0])
-    assert physical_prefix(x, g) == T
+    assert physical_prefix(energy_excess_of(x, g)) == T
     x[10:, 1] -= 0.3  # the ball jumps 30 cm up between states 9 and 10
-    assert physical_prefix(x, g) == 10
+    assert physical_prefix(energy_excess_of(x, g)) == 10
 
 
 def test_same_seed_same_trajectory_other_seed_other(tiny_models, tmp_path):

@@ -105,11 +105,11 @@ def energy_excess_of(x: np.ndarray, gravity: np.ndarray) -> np.ndarray:
                          torch.as_tensor(np.asarray(gravity)[None], dtype=torch.float64))[0].numpy()
 
 
-def physical_prefix(x: np.ndarray, gravity: np.ndarray, atol: float = 0.01) -> int:
-    """How many of the (T, 3) states come before the first interval that gains energy (by more than
+def physical_prefix(excess: np.ndarray, atol: float = 0.01) -> int:
+    """How many states come before the first interval that gains energy (``energy_excess_of`` above
     ``atol`` J/kg): the motion up to there can be kept, and simulated on from its last state."""
-    bad = np.flatnonzero(energy_excess_of(x, gravity) > atol)
-    return len(x) if not len(bad) else int(bad[0]) + 2  # interval i + 1 runs from state i + 1 to i + 2
+    bad = np.flatnonzero(excess > atol)
+    return len(excess) + 2 if not len(bad) else int(bad[0]) + 2  # interval i + 1: states i + 1 to i + 2
 
 
 def bounce_states(x: np.ndarray, gravity: np.ndarray) -> np.ndarray:
@@ -203,6 +203,7 @@ def continue_launch(traj: Trajectory, spin: np.ndarray):
     return Launch(traj.position[-1].copy(), v, np.asarray(spin, float))
 
 
-__all__ = ["ENERGY_RISE_LIMIT", "MODES", "physical_prefix", "ResimModels", "bounce_states", "concat", "continue_launch", "correct_depth_range",
-           "corrected_trajectory", "energy_excess_of", "load_models", "models_available", "network_states", "push_out_of_mesh",
-           "rescale_depth", "rolling_orientation", "update_trajectory"]
+__all__ = ["ENERGY_RISE_LIMIT", "MODES", "ResimModels", "bounce_states", "concat", "continue_launch",
+           "correct_depth_range", "corrected_trajectory", "energy_excess_of", "load_models", "models_available",
+           "network_states", "physical_prefix", "push_out_of_mesh", "rescale_depth", "rolling_orientation",
+           "update_trajectory"]

@@ -175,7 +175,7 @@ def _copy(net) -> dict:
     return {n: t.detach().clone() for n, t in net.state_dict().items()}
 
 
-def _step(nets, opts, b, w: float, energy_weight: float = 0.0) -> dict[str, float]:
+def _step(nets, opts, b, w: float, energy_weight: float) -> dict[str, float]:
     G, D, H = nets["G"], nets["D"], nets["H"]
     out = {}
     # G's correction of X0, once: D trains on it detached, then G is scored by the updated D.
@@ -363,6 +363,7 @@ def train_from_dataset(folders, *, work_dir: str | Path, out: str | Path,
         settings = replace(settings, net=replace(cfg, image_size=int(tr.image.shape[1])))
     nets, history = train(tr, va, work_dir, settings, on_epoch=on_epoch)
     kept = next((h for h in history if h.get("kept")), history[-1])
+    kept_baselines = {k: next((h for h in history if h.get(f"kept_{k}")), history[-1]) for k in BASELINES if k in nets}
     manifests = [load_manifest(f) for f in folders]
     card = {
         "name": "resim",
@@ -386,16 +387,14 @@ def train_from_dataset(folders, *, work_dir: str | Path, out: str | Path,
                                   if settings.energy_weight else ""),
                      "energy_weight": settings.energy_weight},
         "kept": {"rule": settings.keep, "epoch": kept["epoch"],
-                 "baselines": {k: next((h["epoch"] for h in history if h.get(f"kept_{k}")), None)
-                               for k in BASELINES if k in nets},
+                 "baselines": {k: h["epoch"] for k, h in kept_baselines.items()},
                  "note": "G and H are those of this epoch (lowest validation L2 of G), each baseline that of its "
                          "own lowest validation L2" if settings.keep == "best" else "the networks of the last epoch"},
         "final": {k: (round(v, 6) if isinstance(v, float) else v) for k, v in history[-1].items()},
         "at_kept_epoch": {k: (round(v, 6) if isinstance(v, float) else v) for k, v in kept.items()},
         "validation": {"l2_3d_G": kept["val_g_l2"], "l2_3d_uncorrected": kept["val_x0_l2"],
                        "h_loss": kept["val_h_loss"], "gain_rate_G": kept.get("val_g_gain_rate"),
-                       **{f"l2_{k}": next((h for h in history if h.get(f"kept_{k}")), history[-1])[f"val_{k}_l2"]
-                          for k in BASELINES if k in nets},
+                       **{f"l2_{k}": h[f"val_{k}_l2"] for k, h in kept_baselines.items()},
                        "note": "mean over time of the squared 3D distance (m^2) to the ground truth, z = 0"},
         "reproduce": command,
         "licence": "MIT, like the code: trained only on data this project generates",
