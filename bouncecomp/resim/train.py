@@ -114,7 +114,9 @@ def train(train_data: ResimData, val_data: ResimData, work_dir: str | Path,
         nets["regression3d"] = Regression(cfg, 3)
         nets["regression2d"] = Regression(cfg, 2)
     nets = {k: v.to(dev) for k, v in nets.items()}
-    opts = {k: torch.optim.Adam(v.parameters(), lr=settings.lr, betas=settings.betas) for k, v in nets.items()}
+    # fused: one kernel per network's update; the per-tensor update took a fifth of a CPU step.
+    opts = {k: torch.optim.Adam(v.parameters(), lr=settings.lr, betas=settings.betas, fused=True)
+            for k, v in nets.items()}
     history: list[dict] = []
     start = 0
     best: dict = {"epoch": 0, "val_g_l2": float("inf"), "nets": {}}
@@ -138,8 +140,10 @@ def train(train_data: ResimData, val_data: ResimData, work_dir: str | Path,
         rng = np.random.default_rng([settings.seed, epoch])
         w = l2_weight(epoch)
         sums: dict[str, list[float]] = {}
-        for idx in _batches(len(train_data), settings.batch_size, rng):
-            b = {k: v[idx] for k, v in tr.items()}
+        order = torch.as_tensor(rng.permutation(len(train_data)))
+        shuffled = {k: v[order] for k, v in tr.items()}  # one gather per epoch; batches are then views
+        for a in range(0, max(len(train_data) - settings.batch_size + 1, 1), settings.batch_size):
+            b = {k: v[a:a + settings.batch_size] for k, v in shuffled.items()}
             for k, v in _step(nets, opts, b, w, settings.energy_weight).items():
                 sums.setdefault(k, []).append(v)
         row = {"epoch": epoch + 1, "l2_weight": w, **{k: float(np.mean(v)) for k, v in sums.items()},
@@ -188,7 +192,9 @@ def _step(nets, opts, b, w: float, energy_weight: float) -> dict[str, float]:
     opts["D"].zero_grad(set_to_none=True)
     d_loss.backward()
     opts["D"].step()
-    # Generator: fool D, plus the decaying L2 to the ground truth.
+    # Generator: fool D, plus the decaying L2 to the ground truth. D's weights get no gradient here
+    # (they are not stepped), which saves a third of D's backward pass.
+    D.requires_grad_(False)
     logit = D(b["image"], xg)
     adv = F.binary_cross_entropy_with_logits(logit, torch.ones_like(logit))
     l2 = ((xg - b["x_gt"]) ** 2).sum(-1).mean()
@@ -201,6 +207,7 @@ def _step(nets, opts, b, w: float, energy_weight: float) -> dict[str, float]:
         out["g_energy_rise"] = rise.item()
     opts["G"].zero_grad(set_to_none=True)
     g_loss.backward()
+    D.requires_grad_(True)
     opts["G"].step()
     # Depth correction: from G's output for X0 (not back-propagated into G).
     zr = H(b["image"], b["depth_stats"], xg.detach())
