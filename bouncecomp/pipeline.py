@@ -109,8 +109,8 @@ def _resimulate(cfg: ShotConfig, rgb, Kw: Intrinsics, depth: DepthMap, geo: Scen
                 simulated: Trajectory):
     """Equation 3, X' = G(I, S(H(I, Z0, X0), rho)), or the part of it ``cfg.resim`` asks for.
 
-    In ``full``, a correction by G that gains the ball energy is scaled back towards
-    the simulation it corrected until it does not; ``info`` says how much was kept.
+    In ``full``, a correction by G that gains the ball energy is kept only up to
+    where the gain starts, and the ball is simulated on from there; ``info`` says so.
 
     Returns the final trajectory (physics rate past 1.5 s), the geometry and depth
     it lives in (the corrected ones, when H ran) and a record of what changed.
@@ -153,24 +153,23 @@ def _resimulate(cfg: ShotConfig, rgb, Kw: Intrinsics, depth: DepthMap, geo: Scen
     if cfg.resim == "depth":
         return sim1, geo1, depth1, info
     rng = np.random.default_rng(cfg.seed)
-    base = rs.network_states(sim1)
-    x = rs.update_trajectory(models, encoding, base, float(rng.standard_normal()))
+    x = rs.update_trajectory(models, encoding, rs.network_states(sim1), float(rng.standard_normal()))
     x, moved = rs.push_out_of_mesh(x, geo1.vertices, geo1.faces, cfg.ball.radius, geo1.floor)
     info["pushed_out_m"] = round(float(moved.max()), 4)
     excess = rs.energy_excess_of(x, geo1.gravity)
     rise = float(excess.sum())
     info["energy_rise_J_per_kg"] = round(rise, 3)
     if cfg.resim == "full" and rise > rs.ENERGY_RISE_LIMIT:
-        # A ball cannot gain energy: a correction that makes it (a throw unlike those G was trained on,
-        # say) is scaled back towards the simulation it corrected until it does not.
-        x, kept = rs.scale_correction(x, base, geo1.gravity, rs.ENERGY_RISE_LIMIT)
-        x, _ = rs.push_out_of_mesh(x, geo1.vertices, geo1.faces, cfg.ball.radius, geo1.floor)
-        info["correction_kept"] = kept
-        info["fallback"] = (f"G's correction gains {rise:.2f} J/kg of energy (limit {rs.ENERGY_RISE_LIMIT}): "
-                            + (f"{kept:.0%} of it is kept" if kept else
-                               "the simulation on H's corrected depth is kept"))
-        if not kept:
+        # A ball cannot gain energy: past the point where G's correction starts to, it is not physical
+        # (a throw unlike those G was trained on, say). Keep the motion up to there and simulate on.
+        keep = rs.physical_prefix(excess)
+        if keep < 3:
+            info["fallback"] = (f"G's correction gains {rise:.2f} J/kg of energy from its start: the simulation "
+                                "on H's corrected depth is kept")
             return sim1, geo1, depth1, info
+        x = x[:keep]
+        info["fallback"] = (f"G's correction gains {rise:.2f} J/kg of energy (limit {rs.ENERGY_RISE_LIMIT}): it is "
+                            f"kept to {(keep - 1) / rs.HZ:.2f} s, where the gain starts, and simulated on from there")
     corrected = rs.corrected_trajectory(x, geo1.gravity, cfg.ball.radius, sim1.orientation[0], launch.spin)
     if cfg.physics.duration > corrected.t[-1] + 1e-9:
         rest = replace(cfg.physics, duration=cfg.physics.duration - float(corrected.t[-1]))
@@ -179,7 +178,7 @@ def _resimulate(cfg: ShotConfig, rgb, Kw: Intrinsics, depth: DepthMap, geo: Scen
         except ShotError as exc:
             if "fallback" not in info:
                 raise
-            info["fallback"] += f"; simulating on from it failed ({exc}), so the simulation on H's depth is kept"
+            info["fallback"] += f"; that failed ({exc}), so the simulation on H's corrected depth is kept"
             return sim1, geo1, depth1, info
         corrected = rs.concat(corrected, tail)
     return corrected, geo1, depth1, info

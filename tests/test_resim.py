@@ -219,46 +219,31 @@ def test_every_mode_runs_and_full_differs_from_off(tiny_models, tmp_path, monkey
         assert _shot(photo, resim=mode).resim["mode"] == mode
 
 
-def test_full_scales_back_a_correction_that_gains_energy(tiny_models, tmp_path):
-    """The random tiny G makes the ball gain energy: full keeps only as much of its correction as stays physical."""
+def test_full_keeps_g_only_up_to_where_the_ball_gains_energy(tiny_models, tmp_path):
+    """The random tiny G makes the ball gain energy: full keeps its correction up to there, then simulates."""
     from bouncecomp.resim import resimulate
 
     photo = _photo(tmp_path)
     full = _shot(photo, resim="full", duration=3.0)
-    off = _shot(photo, resim="off", duration=3.0)
     assert full.resim["energy_rise_J_per_kg"] > resimulate.ENERGY_RISE_LIMIT
-    kept = full.resim["correction_kept"]
-    assert 0 <= kept < 1 and "gains" in full.resim["fallback"]
+    assert "gains" in full.resim["fallback"]
     assert full.frames.t[-1] == pytest.approx(3.0) and np.isfinite(full.frames.position).all()
-    x = resimulate.network_states(full.trajectory)
-    if kept:
-        # What is shown no longer gains more than the limit (up to the push out of the mesh).
-        assert resimulate.energy_excess_of(x, full.geometry.gravity).sum() <= resimulate.ENERGY_RISE_LIMIT + 0.05
-        assert f"{kept:.0%} of it is kept" in full.resim["fallback"]
-    else:
-        assert np.allclose(full.frames.position, off.frames.position) or "H's corrected depth" in full.resim["fallback"]
+    # G's 20 Hz states up to where the gain starts, then the simulation at the physics rate.
+    kept = float(full.resim["fallback"].split("kept to ")[1].split(" s")[0])
+    t = full.trajectory.t
+    head = t[t <= kept + 1e-9]
+    assert 0 < kept < 1.45 and np.allclose(np.diff(head), 1 / 20)
+    assert np.allclose(np.diff(t[len(head):]), 1 / 240)
 
 
-def test_scale_correction_keeps_the_strongest_physical_fraction():
-    from bouncecomp.resim.resimulate import energy_excess_of, scale_correction
+def test_physical_prefix_ends_before_the_first_interval_that_gains_energy():
+    from bouncecomp.resim.resimulate import energy_excess_of, physical_prefix
 
+    x = _flight([0.6, 0.0, 0.0], floor=1.0, e=0.7)[0].numpy().astype(np.float64)
     g = np.array([0.0, 9.81, 0.0])
-    base = _flight([0.6, 0.0, 0.0], floor=1.0, e=0.7)[0].numpy().astype(np.float64)
-    assert energy_excess_of(base, g).sum() < 0.01
-    # A physical correction (the same flight, 10 cm to the side) is kept whole.
-    same, a = scale_correction(base + [0.0, 0.0, 0.1], base, g, 0.25)
-    assert a == 1.0 and np.allclose(same, base + [0.0, 0.0, 0.1])
-    # A correction that lifts the ball 30 cm from state 10 on gains energy: only part of it is kept,
-    # the strongest part within the limit (the next step up is over it).
-    bad = base.copy()
-    bad[10:, 1] -= 0.3
-    x, a = scale_correction(bad, base, g, 0.25)
-    assert 0 < a < 1 and np.allclose(x, base + a * (bad - base))
-    assert energy_excess_of(x, g).sum() <= 0.25
-    assert energy_excess_of(base + (a + 0.05) * (bad - base), g).sum() > 0.25
-    # Nothing can be kept under a limit below what the simulation itself shows: the simulation is returned.
-    x, a = scale_correction(bad, base, g, -1.0)
-    assert a == 0.0 and np.array_equal(x, base)
+    assert physical_prefix(energy_excess_of(x, g)) == T
+    x[10:, 1] -= 0.3  # the ball jumps 30 cm up between states 9 and 10
+    assert physical_prefix(energy_excess_of(x, g)) == 10
 
 
 def test_same_seed_same_trajectory_other_seed_other(tiny_models, tmp_path):
@@ -343,4 +328,3 @@ def test_a_given_depth_map_is_not_rescaled(tiny_models, tmp_path):
     np.testing.assert_array_equal(shot.frames.position, _shot(photo, resim="off", depth=given).frames.position)
     traj = _shot(photo, resim="traj", depth=given)
     assert not np.allclose(traj.frames.position, shot.frames.position)
-

@@ -117,7 +117,7 @@ def run_methods(s: dict, i: int, *, prior: np.ndarray, equalise, regressions: di
 
     ``only`` limits the simulated rows (DepthEq + fwdS., DepNet, TrajNet, Ours) to those named.
     ``fallbacks``, when given, receives the names of the rows whose product run did not show G's
-    whole correction (it gained energy, and was scaled back: ``pipeline._resimulate``).
+    correction (it gained energy: ``pipeline._resimulate``).
     A method whose simulation fails on this sample gives NaN (counted, left out of its means).
     """
     import torch
@@ -521,8 +521,8 @@ def markdown(result: dict) -> str:
         lines.append(f"| {m} | {cell(row, 'l2_2d')} | {cell(row, 'l2_3d')} | {cell(row, 'perceptual')} | "
                      f"{cell(row, 'first_bounce')} | {paper(m, 0)} / {paper(m, 1)} / {paper(m, 2)} |")
     ours = next(r for r in result["rows"] if r["method"] == "Ours")
-    fell = (f"Ours is the product's `--resim full`: where G's correction gains the ball energy it scales the "
-            f"correction back towards the simulation until it does not; that happened on "
+    fell = (f"Ours is the product's `--resim full`: where G's correction gains the ball energy it keeps it only "
+            f"up to where the gain starts and simulates on from there; that happened on "
             f"{ours.get('fell_back', 0)} of {result['n']} samples.")
     lines += ["", _verdict(result), "", fell, "",
               "Plausibility against the true scene (rates; ground truth for reference)", "",

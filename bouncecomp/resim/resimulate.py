@@ -24,7 +24,7 @@ from .nets import HZ, T, DepthCorrection, ResimConfig, TrajectoryUpdate, depth_s
 MODES = ("full", "traj", "depth", "off")
 ENERGY_RISE_LIMIT = 0.25
 """J/kg (``energy_excess_of`` summed; about 2.5 cm of height over the clip): when G's correction gains
-more than this, ``full`` scales it back until it does not (``scale_correction``)."""
+more than this, ``full`` keeps it only up to where the gain starts and simulates on from there."""
 NAMES = {"G": "resim_G.safetensors", "H": "resim_H.safetensors"}
 
 
@@ -105,21 +105,11 @@ def energy_excess_of(x: np.ndarray, gravity: np.ndarray) -> np.ndarray:
                          torch.as_tensor(np.asarray(gravity)[None], dtype=torch.float64))[0].numpy()
 
 
-def scale_correction(x: np.ndarray, base: np.ndarray, gravity: np.ndarray, limit: float,
-                     steps: int = 20) -> tuple[np.ndarray, float]:
-    """The strongest fraction of G's correction that keeps the ball physical.
-
-    ``x`` is G's output and ``base`` the simulation it corrected, both (T, 3) 20 Hz
-    states. Returns ``base + a (x - base)`` for the largest ``a`` in 1, 1 - 1/steps, ..., 0
-    whose summed ``energy_excess_of`` is at most ``limit`` J/kg, and ``a``. At ``a`` = 0 it
-    is the simulation itself, which is kept even if the chord test finds it above the limit.
-    """
-    for k in range(steps, 0, -1):
-        a = k / steps
-        xa = base + a * (x - base)
-        if float(energy_excess_of(xa, gravity).sum()) <= limit:
-            return xa, a
-    return base.copy(), 0.0
+def physical_prefix(excess: np.ndarray, atol: float = 0.01) -> int:
+    """How many states come before the first interval that gains energy (``energy_excess_of`` above
+    ``atol`` J/kg): the motion up to there can be kept, and simulated on from its last state."""
+    bad = np.flatnonzero(excess > atol)
+    return len(excess) + 2 if not len(bad) else int(bad[0]) + 2  # interval i + 1: states i + 1 to i + 2
 
 
 def bounce_states(x: np.ndarray, gravity: np.ndarray) -> np.ndarray:
@@ -215,5 +205,5 @@ def continue_launch(traj: Trajectory, spin: np.ndarray):
 
 __all__ = ["ENERGY_RISE_LIMIT", "MODES", "ResimModels", "bounce_states", "concat", "continue_launch",
            "correct_depth_range", "corrected_trajectory", "energy_excess_of", "load_models", "models_available",
-           "network_states", "push_out_of_mesh", "rescale_depth", "rolling_orientation", "scale_correction",
+           "network_states", "physical_prefix", "push_out_of_mesh", "rescale_depth", "rolling_orientation",
            "update_trajectory"]
