@@ -8,7 +8,8 @@
    view and camera height. A camera the network cannot read would show up here as a
    ratio far from 1 in some bin.
 2. On the real NYU frames: the same ratio, and the camera's pitch and height as the
-   pipeline's floor fit finds them on the Kinect depth and on the estimated depth.
+   pipeline's floor fit finds them on the Kinect depth and on the estimated depth, and
+   the tilt of a plane fitted to the bottom band of the frame (mostly floor) on each.
 """
 from __future__ import annotations
 
@@ -32,6 +33,19 @@ def camera_from_floor(z: np.ndarray, valid: np.ndarray, K) -> str:
         return "no floor plane found"
     down = geo.gravity / np.linalg.norm(geo.gravity)
     return f"pitch {np.degrees(np.arcsin(down[2])):.1f} deg down, height {geo.floor.offset:.2f} m"
+
+
+def band_plane(z: np.ndarray, valid: np.ndarray, K) -> str:
+    """Least-squares plane through the bottom 15% of the frame (central 60%): its tilt from the
+    camera's vertical axis and its distance from the camera."""
+    H, W = z.shape
+    ys, xs = np.mgrid[int(0.85 * H):H, int(0.2 * W):int(0.8 * W)]
+    m = valid[ys, xs] & (z[ys, xs] > 0)
+    zz = z[ys, xs][m]
+    pts = np.c_[(xs[m] - K.cx) / K.fx * zz, (ys[m] - K.cy) / K.fy * zz, zz]
+    c = pts.mean(0)
+    n = np.linalg.svd(pts - c)[2][2]
+    return f"bottom-band plane tilted {np.degrees(np.arccos(abs(n[1]))):.1f} deg, {abs(c @ n):.2f} m away"
 
 
 def main() -> None:
@@ -75,8 +89,9 @@ def main() -> None:
     for name, rgb, gt, K in nyu_frames(args.nyu):
         pred = predict(net, rgb, K.fx)[0]
         v = gt > 0
-        print(f"  {name}: true / estimated depth {np.median(gt[v] / pred[v]):.2f}; Kinect depth: "
-              f"{camera_from_floor(gt, v, K)}; estimated depth: {camera_from_floor(pred, np.ones_like(v), K)}")
+        print(f"  {name}: true / estimated depth {np.median(gt[v] / pred[v]):.2f}\n"
+              f"    Kinect depth:    {camera_from_floor(gt, v, K)}; {band_plane(gt, v, K)}\n"
+              f"    estimated depth: {camera_from_floor(pred, np.ones_like(v), K)}; {band_plane(pred, v, K)}")
 
 
 if __name__ == "__main__":
