@@ -91,12 +91,6 @@ CHECKPOINT = "resim_checkpoint.pt"
 LOG = "resim_log.csv"
 
 
-def _batches(n: int, size: int, rng: np.random.Generator):
-    order = rng.permutation(n)
-    for b in range(0, max(n - size + 1, 1), size):
-        yield torch.as_tensor(order[b:b + size])
-
-
 def train(train_data: ResimData, val_data: ResimData, work_dir: str | Path,
           settings: ResimTrainSettings = ResimTrainSettings(), *,
           on_epoch: Optional[Callable[[dict], None]] = None) -> tuple[dict, list[dict]]:
@@ -114,7 +108,7 @@ def train(train_data: ResimData, val_data: ResimData, work_dir: str | Path,
         nets["regression3d"] = Regression(cfg, 3)
         nets["regression2d"] = Regression(cfg, 2)
     nets = {k: v.to(dev) for k, v in nets.items()}
-    # fused: one kernel per network's update; the per-tensor update took a fifth of a CPU step.
+    # fused: one kernel per network's update (the per-tensor update took about a seventh of a CPU step).
     opts = {k: torch.optim.Adam(v.parameters(), lr=settings.lr, betas=settings.betas, fused=True)
             for k, v in nets.items()}
     history: list[dict] = []
@@ -193,7 +187,7 @@ def _step(nets, opts, b, w: float, energy_weight: float) -> dict[str, float]:
     d_loss.backward()
     opts["D"].step()
     # Generator: fool D, plus the decaying L2 to the ground truth. D's weights get no gradient here
-    # (they are not stepped), which saves a third of D's backward pass.
+    # (they are not stepped): the backward pass through D computes only what G needs.
     D.requires_grad_(False)
     logit = D(b["image"], xg)
     adv = F.binary_cross_entropy_with_logits(logit, torch.ones_like(logit))
