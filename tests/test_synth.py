@@ -6,6 +6,7 @@ machine has no offscreen platform.
 """
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 from pathlib import Path
@@ -99,28 +100,64 @@ def test_generate_room_is_a_function_of_seed_and_scene():
 
 def test_furniture_does_not_overlap_and_stays_in_the_room(rooms):
     for r in rooms:
-        pieces = [it for it in r.items if it.kind in ("furniture", "decor")]
-        for it in pieces:
-            assert r.contains(it.corners).all(), f"room {r.scene_id}: {it.name} pokes out of the room"
-        for i in range(len(pieces)):
-            for j in range(i + 1, len(pieces)):
-                a, b = pieces[i], pieces[j]
-                if a.y_range[0] < b.y_range[1] and b.y_range[0] < a.y_range[1]:
-                    assert not polygons_overlap(a.corners, b.corners), \
-                        f"room {r.scene_id}: {a.name} overlaps {b.name}"
-        # and the solids themselves: no part of one piece inside the box of another's
-        items = [k for k, it in enumerate(r.items) if it.kind in ("furniture", "decor")]
-        by_item = {k: [p for p in r.parts if p.item == k] for k in items}
-        for i in items:
-            for j in items:
-                if i >= j:
-                    continue
-                for p in by_item[i]:
-                    for q in by_item[j]:
-                        ys = (p.center[1] - p.size[1] / 2 < q.center[1] + q.size[1] / 2
-                              and q.center[1] - q.size[1] / 2 < p.center[1] + p.size[1] / 2)
-                        assert not (ys and polygons_overlap(part_footprint(p), part_footprint(q))), \
-                            f"room {r.scene_id}: parts of {r.items[i].name} and {r.items[j].name} intersect"
+        _check_pieces_apart_and_inside(r)
+
+
+def _check_pieces_apart_and_inside(r):
+    pieces = [it for it in r.items if it.kind in ("furniture", "decor")]
+    for it in pieces:
+        assert r.contains(it.corners).all(), f"room {r.scene_id}: {it.name} pokes out of the room"
+    for i in range(len(pieces)):
+        for j in range(i + 1, len(pieces)):
+            a, b = pieces[i], pieces[j]
+            if a.y_range[0] < b.y_range[1] and b.y_range[0] < a.y_range[1]:
+                assert not polygons_overlap(a.corners, b.corners), \
+                    f"room {r.scene_id}: {a.name} overlaps {b.name}"
+    # and the solids themselves: no part of one piece inside the box of another's
+    items = [k for k, it in enumerate(r.items) if it.kind in ("furniture", "decor")]
+    by_item = {k: [p for p in r.parts if p.item == k] for k in items}
+    for i in items:
+        for j in items:
+            if i >= j:
+                continue
+            for p in by_item[i]:
+                for q in by_item[j]:
+                    ys = (p.center[1] - p.size[1] / 2 < q.center[1] + q.size[1] / 2
+                          and q.center[1] - q.size[1] / 2 < p.center[1] + p.size[1] / 2)
+                    assert not (ys and polygons_overlap(part_footprint(p), part_footprint(q))), \
+                        f"room {r.scene_id}: parts of {r.items[i].name} and {r.items[j].name} intersect"
+
+
+@pytest.fixture(scope="module")
+def cluttered_rooms():
+    return [generate_room(SEED, s, clutter=True) for s in range(12)]
+
+
+def test_a_cluttered_room_is_its_furnished_twin_plus_clutter(rooms, cluttered_rooms):
+    for a, b in zip(rooms, cluttered_rooms):
+        assert b.parts[:len(a.parts)] == a.parts  # the same plan and furniture, in the same order
+        assert len(b.parts) > len(a.parts) + 5
+        assert b.lights == a.lights
+        assert sum(m.name.startswith("prop") for m in b.materials) == 8
+    names = {it.name for r in cluttered_rooms for it in r.items}
+    assert {"crate", "stack", "bin", "bag", "rack", "appliance"} <= names
+    shell = {m.pattern for r in cluttered_rooms for m in r.materials if m.name in ("wall", "floor", "ceiling")}
+    assert {"brick", "concrete", "wood_planks"} <= shell
+
+
+def test_clutter_stays_in_the_room_apart_from_the_furniture(rooms, cluttered_rooms):
+    for a, b in zip(rooms, cluttered_rooms):
+        _check_pieces_apart_and_inside(b)
+        for p in b.parts[len(a.parts):]:
+            assert p.center[1] + p.size[1] / 2 <= b.height + 1e-9 and p.center[1] - p.size[1] / 2 >= -1e-9
+            assert b.contains(np.array([[p.center[0], p.center[2]]]))[0]
+        # things on tops stand on the top: a ray down from just above them hits them first, then the top
+        tops = [p for p in b.parts[len(a.parts):] if p.item >= 0 and b.items[p.item].name == "dining-table"]
+        for p in tops:
+            bottom = p.center[1] - p.size[1] / 2
+            t, _ = raycast(np.array([[p.center[0], bottom - 1e-4, p.center[2]]]), np.array([[0.0, -1.0, 0.0]]),
+                           [q for q in b.parts if q is not p])
+            assert t[0] < 0.02
 
 
 def test_every_vocabulary_piece_has_real_dimensions():
@@ -235,6 +272,15 @@ def test_product_trajectories_do_not_penetrate(gl):
     assert len({round(float(np.linalg.norm(s["launch_velocity"])), 3) for s in samples}) > 1
 
 
+def test_cluttered_samples_are_product_throws_that_do_not_penetrate(gl):
+    cfg = synth_config("cluttered")
+    assert cfg.clutter and not synth_config("product").clutter and not synth_config("paper").clutter
+    assert cfg == dataclasses.replace(synth_config("product"), name="cluttered", clutter=True)
+    cache = RoomCache()
+    for i in range(4):
+        _check_no_penetration(make_sample(cfg, SEED, i, cache), cfg, SEED)
+
+
 # ---------------------------------------------------------------------------
 # Shards and the data set
 # ---------------------------------------------------------------------------
@@ -279,6 +325,11 @@ def test_generation_is_deterministic_across_workers_and_resumes(small_set, tmp_p
     assert shard_bytes(other) == first
     assert not list((other / "shards").glob(".tmp-*"))
     # Nothing left to do: a re-run skips everything.
+    assert dataset.generate(other, n=N, config="paper", seed=SEED, shard_size=SHARD)["generated"] == []
+    # A manifest written before the config had its clutter field still resumes as the same data set.
+    manifest = json.loads((other / "manifest.json").read_text())
+    del manifest["config"]["clutter"]
+    (other / "manifest.json").write_text(json.dumps(manifest))
     assert dataset.generate(other, n=N, config="paper", seed=SEED, shard_size=SHARD)["generated"] == []
 
 

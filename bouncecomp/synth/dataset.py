@@ -228,6 +228,8 @@ def generate(out: str | Path, *, n: int, config: str = "paper", seed: int = 0, w
     identity = _identity(cfg, seed, n, shard_size)
     if (out / MANIFEST).exists():
         old = load_manifest(out)
+        if isinstance(old.get("config"), dict):  # a manifest from before a config field existed: its default
+            old = {**old, "config": config_to_dict(config_from_dict(old["config"]))}
         for key, value in identity.items():
             if old.get(key) != value:
                 raise InputError(f"holds a data set with another {key} ({old.get(key)!r}, asked {value!r}); "

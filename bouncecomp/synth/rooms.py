@@ -795,10 +795,11 @@ def room_rng(seed: int, scene_id: int, variant: int = 0) -> np.random.Generator:
     return np.random.default_rng(np.random.SeedSequence([int(seed), 1, int(scene_id), int(variant)]))
 
 
-def generate_room(seed: int, scene_id: int, variant: int = 0) -> Room:
+def generate_room(seed: int, scene_id: int, variant: int = 0, clutter: bool = False) -> Room:
     """Draw room ``scene_id`` of the data set with ``seed``: the same arguments always give the same room.
 
-    ``variant`` > 0 draws a replacement (used when no camera fits in variant 0).
+    ``variant`` > 0 draws a replacement (used when no camera fits in variant 0). ``clutter``: the
+    lived-in twin of the room (``clutter.py``): the same plan and furniture, plus clutter and rougher finishes.
     """
     rng = room_rng(seed, scene_id, variant)
     kind = list(ROOM_KINDS)[int(rng.integers(len(ROOM_KINDS)))]
@@ -903,6 +904,10 @@ def generate_room(seed: int, scene_id: int, variant: int = 0) -> Room:
             _place(rng, room, placer, VOCABULARY[name](rng), walls, mats, tries=15)
 
     _lights(rng, room, walls, sun_window, mats)
+    if clutter:
+        from .clutter import clutter_room, clutter_rng  # clutter.py builds on this module's helpers
+
+        clutter_room(room, walls, mats, clutter_rng(seed, scene_id, variant))
     return room
 
 

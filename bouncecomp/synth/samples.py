@@ -25,7 +25,7 @@ from .rooms import Room, generate_room
 from .shapes import closest_surface_points, inside, raycast, solid_mesh
 from .views import View, sample_view
 
-CONFIG_NAMES = ("paper", "product")
+CONFIG_NAMES = ("paper", "product", "cluttered")
 
 
 @dataclass(frozen=True)
@@ -33,7 +33,8 @@ class SynthConfig:
     """Everything that decides what a data set's samples look like (saved in its manifest)."""
 
     name: str = "paper"
-    """paper (the paper's throws) or product (varied throws, cameras and balls)."""
+    """paper (the paper's throws), product (varied throws, cameras and balls) or cluttered (product's throws
+    in lived-in rooms)."""
     width: int = 160
     """Image width in pixels."""
     height: int = 120
@@ -61,16 +62,18 @@ class SynthConfig:
     """Ball presets to draw from; empty = the paper's ball (restitution and friction 0.5)."""
     depth_dtype: str = "float16"
     """Stored depth precision: float16 (0.05% relative, half the disk) or float32."""
+    clutter: bool = False
+    """Lived-in rooms (``clutter.py``): props on the floor and on every top, rougher finishes, joists and ducts."""
 
 
 def synth_config(name: str, width: int = 160, height: int = 120) -> SynthConfig:
     """The named configuration at an image size."""
     if name == "paper":
         return SynthConfig("paper", width, height)
-    if name == "product":
-        return SynthConfig("product", width, height, fov_deg=(45.0, 75.0), pitch_deg=(0.0, 35.0),
+    if name in ("product", "cluttered"):
+        return SynthConfig(name, width, height, fov_deg=(45.0, 75.0), pitch_deg=(0.0, 35.0),
                            camera_height=(0.9, 1.9), speed=(0.3, 4.0), balls=tuple(preset_names("balls")),
-                           substep_hz=480.0)
+                           substep_hz=480.0, clutter=name == "cluttered")
     raise InputError(f"unknown data set config '{name}' (choices: {', '.join(CONFIG_NAMES)})")
 
 
@@ -118,7 +121,7 @@ class RoomCache:
 def usable_room(cfg: SynthConfig, seed: int, scene_id: int, variants: int = 20) -> Room:
     """Room ``scene_id``, redrawn (deterministically) in the rare case no camera fits in it."""
     for variant in range(variants):
-        room = generate_room(seed, scene_id, variant)
+        room = generate_room(seed, scene_id, variant, clutter=cfg.clutter)
         probe = np.random.default_rng(np.random.SeedSequence([int(seed), 3, int(scene_id), variant]))
         if _draw_view(room, probe, cfg, tries=200) is not None:
             return room
