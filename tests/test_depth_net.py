@@ -154,3 +154,22 @@ def test_fine_tuning_starts_from_the_given_weights(tmp_path):
     other = save_weights(DepthNet(replace(TINY, decoder_width=16)), tmp_path / "other.safetensors", {"data": "t"})
     with pytest.raises(InputError, match="another network configuration"):
         train(data, data, tmp_path / "work2", s, init=other)
+
+
+def test_a_frozen_encoder_keeps_the_image_encoding_while_the_decoder_learns(tmp_path):
+    torch.set_num_threads(2)
+    start = DepthNet(replace(TINY, input_long_side=64))
+    path = save_weights(start, tmp_path / "start.safetensors", {"data": "test"})
+    data = _rooms(16)
+    s = TrainSettings(epochs=4, batch_size=8, lr=5e-3, crop=(64, 32), net=TINY, device="cpu", freeze_encoder=True)
+    net, hist = train(data, data, tmp_path / "work", s, init=path)
+    assert hist[-1]["train_loss"] < hist[0]["train_loss"]
+    before, after = start.state_dict(), net.state_dict()
+    encoder = [k for k in after if k.startswith(("stem.", "stages."))]
+    assert encoder and all(torch.equal(before[k], after[k]) for k in encoder)  # running statistics included
+    assert any(not torch.equal(before[k], after[k]) for k in after if k.startswith(("decoder.", "head.")))
+    x = torch.rand(2, 3, 32, 64)
+    start.eval(), net.eval()
+    assert torch.equal(start.encode(x), net.encode(x))
+    with pytest.raises(InputError, match="--init"):
+        train(data, data, tmp_path / "work2", s)

@@ -55,6 +55,9 @@ class TrainSettings:
     """Weight of the multi-scale log-depth gradient-matching loss."""
     seed: int = 0
     device: str = "auto"
+    freeze_encoder: bool = False
+    """Train the decoder only (fine-tuning): the encoder, whose pooled features are the re-simulation
+    networks' image encoding, stays bit-exact, so networks trained on those features stay valid."""
     net: DepthNetConfig = field(default_factory=DepthNetConfig)
 
 
@@ -212,7 +215,13 @@ def train(train_data: DepthData, val_data: DepthData, work_dir: str | Path, sett
         if start_net.cfg.to_dict() != settings.net.to_dict():
             raise InputError("the --init weights have another network configuration", path=init)
         net.load_state_dict(start_net.state_dict())
-    opt = torch.optim.AdamW(net.parameters(), lr=settings.lr, weight_decay=settings.weight_decay)
+    if settings.freeze_encoder:
+        if init is None:
+            raise InputError("--freeze-encoder fine-tunes given weights: name them with --init")
+        for p in encoder_parameters(net):
+            p.requires_grad_(False)
+    opt = torch.optim.AdamW([p for p in net.parameters() if p.requires_grad], lr=settings.lr,
+                            weight_decay=settings.weight_decay)
     steps_per_epoch = max(1, len(train_data) // settings.batch_size)
     total = settings.epochs * steps_per_epoch
     sched = torch.optim.lr_scheduler.LambdaLR(
@@ -232,6 +241,9 @@ def train(train_data: DepthData, val_data: DepthData, work_dir: str | Path, sett
         log.info("resuming depth training at epoch %d from %s", start_epoch, ckpt)
     for epoch in range(start_epoch, settings.epochs):
         net.train()
+        if settings.freeze_encoder:  # batch norm keeps the encoder's running statistics too
+            net.stem.eval()
+            net.stages.eval()
         rng = np.random.default_rng([settings.seed, epoch])
         order = rng.permutation(len(train_data))
         t0, running = time.time(), []
@@ -258,6 +270,11 @@ def train(train_data: DepthData, val_data: DepthData, work_dir: str | Path, sett
         if on_epoch:
             on_epoch(row)
     return net, history
+
+
+def encoder_parameters(net: DepthNet) -> list[torch.nn.Parameter]:
+    """The weights behind ``DepthNet.encode`` (the stem and the stride-2 stages)."""
+    return list(net.stem.parameters()) + list(net.stages.parameters())
 
 
 def _write_log(work: Path, history: list[dict]) -> None:
@@ -375,7 +392,8 @@ def train_from_dataset(data_dir: str | Path | list, *, work_dir: str | Path, out
                      "seconds_per_epoch": round(float(np.mean([h["seconds"] for h in history])), 1)},
         "initialised_from": None if init_card is None else {
             "weights": Path(init).name, "data": init_card.get("data"), "training": init_card.get("training"),
-            "final": init_card.get("final"), "reproduce": init_card.get("reproduce")},
+            "final": init_card.get("final"), "metrics": init_card.get("metrics"),
+            "reproduce": init_card.get("reproduce"), "initialised_from": init_card.get("initialised_from")},
         "final": history[-1],
         "metrics": {"procrooms_test": test_metrics},
         "reproduce": command,
