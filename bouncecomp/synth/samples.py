@@ -199,8 +199,13 @@ def push_out(positions: np.ndarray, radius: float, vertices: np.ndarray, faces: 
         moved = max(moved, float((radius - d[sunk]).max()))
     return out, moved
 
-def make_sample(cfg: SynthConfig, seed: int, index: int, cache: RoomCache | None = None, tries: int = 30) -> dict:
-    """Sample ``index`` of the data set with ``seed``: a dict of numpy arrays and scalars (see ``dataset.FIELDS``)."""
+def make_sample(cfg: SynthConfig, seed: int, index: int, cache: RoomCache | None = None, tries: int = 100) -> dict:
+    """Sample ``index`` of the data set with ``seed``: a dict of numpy arrays and scalars (see ``dataset.FIELDS``).
+
+    ``tries`` draws of a view and a throw; a sample found in fewer draws is the same whatever ``tries`` is
+    (the draws come from the sample's own stream), so raising it (from 30: a crowded cluttered room once
+    needed 32) changed no sample that was made before.
+    """
     cache = cache or RoomCache()
     scene_id = int(index) // cfg.views_per_scene
     room, scene, (verts_room, faces) = cache.get(cfg, seed, scene_id)
