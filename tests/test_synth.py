@@ -351,6 +351,30 @@ def test_shards_hold_every_field(small_set):
 
 
 @pytest.mark.slow
+def _sleep_or_fail(job: dict) -> bytes:
+    """A worker job for the executor test: fail at once, or sleep."""
+    import time
+
+    if job["fail"]:
+        raise ValueError("this job fails")
+    time.sleep(job["sleep"])
+    return b""
+
+
+def test_a_failing_job_ends_the_local_run_at_once():
+    import multiprocessing
+    import time
+
+    from bouncecomp.synth import executors
+
+    t0 = time.time()
+    with pytest.raises(ValueError, match="this job fails"):
+        executors._run_local([{"fail": False, "sleep": 60}, {"fail": True}, {"fail": False, "sleep": 60}],
+                             lambda job, out: None, 2, None, job_fn=_sleep_or_fail)
+    assert time.time() - t0 < 30  # not the 60 s the job in flight would take
+    assert not multiprocessing.active_children()
+
+
 def test_ray_executor_matches_local_processes(small_set, tmp_path):
     ray = pytest.importorskip("ray")
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)

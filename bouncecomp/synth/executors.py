@@ -104,14 +104,15 @@ def _drain(q, progress: Optional[Progress]) -> None:
             progress(n)
 
 
-def _run_local(jobs, on_result, workers, progress) -> None:
+def _run_local(jobs, on_result, workers, progress, job_fn: Callable[[dict], bytes] = _local_job) -> None:
     ctx = mp.get_context("spawn")
     q = ctx.Queue()
     recycle = {"max_tasks_per_child": 1} if sys.version_info >= (3, 11) else {}  # see the module docstring
     pool = ProcessPoolExecutor(max_workers=min(workers, len(jobs)), mp_context=ctx,
                                initializer=_local_init, initargs=(q,), **recycle)
+    pending: dict = {}
     try:
-        pending = {pool.submit(_local_job, job): job for job in jobs}
+        pending = {pool.submit(job_fn, job): job for job in jobs}
         while pending:
             done, _ = wait(pending, timeout=0.25, return_when=FIRST_COMPLETED)
             _drain(q, progress)
@@ -120,7 +121,14 @@ def _run_local(jobs, on_result, workers, progress) -> None:
                 on_result(job, fut.result())
         _drain(q, progress)
     except BaseException:
-        pool.shutdown(wait=False, cancel_futures=True)
+        # A failed job (or Ctrl-C) ends the run now: queued jobs are cancelled and the ones in flight
+        # killed, rather than left to finish minutes later while the command seems to hang. The pool
+        # has no public way to kill its workers before Python 3.14, hence its ``_processes``.
+        for fut in pending:
+            fut.cancel()
+        for proc in list((getattr(pool, "_processes", None) or {}).values()):
+            proc.terminate()  # the pool sees a dead worker, marks itself broken and stops the rest
+        pool.shutdown(wait=True, cancel_futures=True)
         raise
     pool.shutdown(wait=True)
 
