@@ -619,7 +619,7 @@ def dataset_generate_cmd(
     *,
     out_dir: Annotated[Path, typer.Option("--out", "-o", help="Data set folder (created; re-run to resume).")],
     n: Annotated[int, typer.Option("--n", help="Number of samples (the paper: 50000).")],
-    config: Annotated[str, typer.Option(help="paper (the paper's throws) or product (varied throws, cameras, balls).")] = "paper",
+    config: Annotated[str, typer.Option(help="paper (the paper's throws), product (varied throws, cameras, balls) or cluttered (product throws in lived-in rooms).")] = "paper",
     seed: Annotated[int, typer.Option(help="Seed of the whole data set.")] = 0,
     workers: Annotated[int, typer.Option("--workers", "-j", help="Worker processes (local) or concurrent tasks (a private Ray instance).")] = 1,
     executor: Annotated[str, typer.Option(help="local (processes on this machine) or ray.")] = "local",
