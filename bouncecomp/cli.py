@@ -337,7 +337,6 @@ def train_depth_cmd(
     models: Annotated[Path, typer.Option("--out", help="Where the weights and card go.")] = Path("models"),
     nyu: Annotated[Optional[Path], typer.Option(help="Real NYU RGB-D samples to measure on (rgb_*.jpg, depth_*.png).")] = None,
     init: Annotated[Optional[Path], typer.Option(help="Start from these weights (fine-tuning) instead of at random.")] = None,
-    photometric: Annotated[str, typer.Option(help="Colour and detail augmentation: strong (exposure and contrast x0.5-2, sharpening) or mild (the first shipped weights' ranges).")] = "strong",
     freeze_encoder: Annotated[bool, typer.Option("--freeze-encoder", help="With --init: train the decoder only, so the image encoding the re-simulation networks use stays the same.")] = False,
 ) -> None:
     _setup_logging(False)
@@ -345,12 +344,11 @@ def train_depth_cmd(
         from .depth.train import TrainSettings, train_from_dataset
 
         settings = TrainSettings(epochs=epochs, batch_size=batch_size, lr=lr, device=device,
-                                 photometric=photometric, freeze_encoder=freeze_encoder)
+                                 freeze_encoder=freeze_encoder)
         command = " ".join(["bouncecomp", "train", "depth", *[a for d in data for a in ("--data", str(d))],
                             "--epochs", str(epochs), "--batch-size", str(batch_size), "--lr", str(lr),
                             "--device", device] + (["--nyu", str(nyu)] if nyu else [])
                            + (["--init", str(init)] if init else [])
-                           + (["--photometric", photometric] if photometric != "strong" else [])
                            + (["--freeze-encoder"] if freeze_encoder else []))
         result = train_from_dataset(data, work_dir=work, out=models, settings=settings, nyu_dir=nyu, init=init,
                                     command=command,

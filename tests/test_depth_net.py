@@ -64,36 +64,13 @@ def test_losses_are_zero_for_a_perfect_prediction_and_si_ignores_scale():
     assert float(si_log_loss(gt * 3, gt, 0.5)) > 0.1
 
 
-@pytest.mark.parametrize("photometric", ["mild", "strong"])
-def test_augment_keeps_shapes_and_narrows_the_field_of_view(photometric):
+def test_augment_keeps_shapes_and_narrows_the_field_of_view():
     data = _rooms(2)
     rng = np.random.default_rng(0)
     for _ in range(5):
-        img, z, fxn = augment(data.rgb[0], data.depth[0], float(data.fx_norm[0]), (64, 32), rng, photometric)
+        img, z, fxn = augment(data.rgb[0], data.depth[0], float(data.fx_norm[0]), (64, 32), rng)
         assert img.shape == (32, 64, 3) and img.dtype == np.uint8 and z.shape == (32, 64)
         assert fxn >= data.fx_norm[0] - 1e-9
-
-
-def test_strong_augmentation_spreads_contrast_and_sharpness_wider_than_mild():
-    import cv2
-
-    rng = np.random.default_rng(1)
-    smooth = cv2.GaussianBlur(rng.uniform(0.3, 0.7, (60, 80)).astype(np.float32), (0, 0), 2.0)
-    rgb = (np.repeat(smooth[..., None], 3, axis=2) * 255).astype(np.uint8)
-    depth = np.full((60, 80), 3.0, np.float32)
-
-    def spread(photometric):
-        draw = np.random.default_rng(2)
-        contrast, detail = [], []
-        for _ in range(300):
-            img, _, _ = augment(rgb, depth, 0.8, (64, 48), draw, photometric)
-            g = img.mean(axis=2).astype(np.float32) / 255
-            contrast.append(g.std())
-            detail.append(np.abs(cv2.Laplacian(g, cv2.CV_32F)).mean())
-        return [np.percentile(v, 90) / np.percentile(v, 10) for v in (contrast, detail)]
-
-    (mild_c, mild_d), (strong_c, strong_d) = spread("mild"), spread("strong")
-    assert strong_c > 1.5 * mild_c and strong_d > 1.5 * mild_d
 
 
 def test_tiny_training_lowers_the_loss_and_checkpoints_resume(tmp_path):

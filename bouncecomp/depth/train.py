@@ -55,8 +55,6 @@ class TrainSettings:
     """Weight of the multi-scale log-depth gradient-matching loss."""
     seed: int = 0
     device: str = "auto"
-    photometric: str = "strong"
-    """Colour and detail augmentation: "mild" (the first shipped weights) or "strong" (``augment``)."""
     freeze_encoder: bool = False
     """Train the decoder only (fine-tuning): the encoder, whose pooled features are the re-simulation
     networks' image encoding, stays bit-exact, so networks trained on those features stay valid."""
@@ -74,25 +72,13 @@ def resolve_device(name: str) -> torch.device:
 # ---------------------------------------------------------------------------
 # Augmentation: make synthetic renders look like phone and Kinect photos
 # ---------------------------------------------------------------------------
-PHOTOMETRIC = ("mild", "strong")
-
-
 def augment(rgb: np.ndarray, depth: np.ndarray, fx_norm: float, crop: tuple[int, int],
-            rng: np.random.Generator, photometric: str = "strong") -> tuple[np.ndarray, np.ndarray, float]:
+            rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, float]:
     """One sample -> (rgb (h, w, 3) uint8, depth (h, w) float32, fx_norm of the crop).
 
     Random crop (which narrows the field of view, so fx_norm grows), horizontal
     flip, colour jitter, white-balance shift, gamma, blur, sensor noise, JPEG
     artefacts and vignetting.
-
-    ``photometric`` "strong" draws exposure and contrast over a factor of 2 either
-    way and sharpens as often as it blurs. Renders are softer and flatter than
-    photos (at the network's 128 x 96, the NYU frames carry about 5 times the
-    Laplacian energy of ProcRooms images and twice their contrast), and a network
-    trained with "mild" ranges read global sharpness, contrast and brightness as
-    distance: sharpening or brightening a real photo moved its estimate by up to
-    30% (models/README.md). Drawing those statistics independently of the scene
-    makes them useless as a cue.
     """
     H, W = depth.shape
     cw, ch = crop
@@ -108,19 +94,6 @@ def augment(rgb: np.ndarray, depth: np.ndarray, fx_norm: float, crop: tuple[int,
     if rng.random() < 0.5:
         img, z = img[:, ::-1], z[:, ::-1]
     x = img.astype(np.float32) / 255.0
-    if photometric == "strong":
-        out = _strong_photometric(x, rng)
-    else:
-        out = _mild_photometric(x, rng, cw, ch)
-    if rng.random() < 0.4:
-        ok, buf = cv2.imencode(".jpg", out, [cv2.IMWRITE_JPEG_QUALITY, int(rng.integers(30, 91))])
-        if ok:
-            out = cv2.imdecode(buf, cv2.IMREAD_UNCHANGED)
-    return np.ascontiguousarray(out), np.ascontiguousarray(z, dtype=np.float32), float(fxn)
-
-
-def _mild_photometric(x: np.ndarray, rng: np.random.Generator, cw: int, ch: int) -> np.ndarray:
-    """(h, w, 3) float in [0, 1] -> uint8: the ranges the first shipped weights were trained with."""
     x = x ** rng.uniform(0.8, 1.25)
     x = x * rng.uniform(0.6, 1.4) * rng.uniform(0.85, 1.15, size=3)  # exposure, white balance
     grey = x.mean(axis=2, keepdims=True)
@@ -134,34 +107,16 @@ def _mild_photometric(x: np.ndarray, rng: np.random.Generator, cw: int, ch: int)
         x = cv2.GaussianBlur(x, (0, 0), rng.uniform(0.3, 1.2))
     if rng.random() < 0.5:
         x = x + rng.normal(0, rng.uniform(0.0, 0.03), x.shape)
-    return (np.clip(x, 0, 1) * 255 + 0.5).astype(np.uint8)
-
-
-def _strong_photometric(x: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    """(h, w, 3) float in [0, 1] -> uint8: exposure and contrast x0.5-2, sharpening as often as blur."""
-    ch, cw = x.shape[:2]
-    x = x ** (2.0 ** rng.uniform(-0.5, 0.5))  # gamma 0.71-1.41
-    x = x * 2.0 ** rng.uniform(-1.0, 1.0) * rng.uniform(0.8, 1.2, size=3)  # exposure, white balance
-    grey = x.mean(axis=2, keepdims=True)
-    x = grey + (x - grey) * rng.uniform(0.4, 1.6)  # saturation
-    m = x.mean()
-    x = (x - m) * 2.0 ** rng.uniform(-1.0, 1.0) + m  # contrast
+    out = (np.clip(x, 0, 1) * 255 + 0.5).astype(np.uint8)
     if rng.random() < 0.4:
-        yy, xx = np.mgrid[0:ch, 0:cw]
-        r2 = ((xx - cw / 2) / (cw / 2)) ** 2 + ((yy - ch / 2) / (ch / 2)) ** 2
-        x = x * (1 - rng.uniform(0.0, 0.5) * r2 / 2)[..., None]
-    detail = rng.random()
-    if detail < 0.35:
-        x = cv2.GaussianBlur(x, (0, 0), rng.uniform(0.3, 1.5))
-    elif detail < 0.7:  # unsharp mask: the crisp edges and fine texture of a photo
-        x = x + rng.uniform(0.3, 2.5) * (x - cv2.GaussianBlur(x, (0, 0), rng.uniform(0.7, 1.5)))
-    if rng.random() < 0.5:
-        x = x + rng.normal(0, rng.uniform(0.0, 0.05), x.shape)
-    return (np.clip(x, 0, 1) * 255 + 0.5).astype(np.uint8)
+        ok, buf = cv2.imencode(".jpg", out, [cv2.IMWRITE_JPEG_QUALITY, int(rng.integers(30, 91))])
+        if ok:
+            out = cv2.imdecode(buf, cv2.IMREAD_UNCHANGED)
+    return np.ascontiguousarray(out), np.ascontiguousarray(z, dtype=np.float32), float(fxn)
 
 
 def make_batch(data: DepthData, idx: np.ndarray, crop, rng: Optional[np.random.Generator],
-               device: torch.device, photometric: str = "strong") -> tuple[torch.Tensor, torch.Tensor]:
+               device: torch.device) -> tuple[torch.Tensor, torch.Tensor]:
     """Images (B, 3, h, w) in [0, 1] and canonical-camera depth targets (B, 1, h, w)."""
     xs, zs = [], []
     for i in idx:
@@ -170,7 +125,7 @@ def make_batch(data: DepthData, idx: np.ndarray, crop, rng: Optional[np.random.G
             z = cv2.resize(data.depth[i], crop, interpolation=cv2.INTER_NEAREST)
             fxn = float(data.fx_norm[i])
         else:
-            img, z, fxn = augment(data.rgb[i], data.depth[i], float(data.fx_norm[i]), crop, rng, photometric)
+            img, z, fxn = augment(data.rgb[i], data.depth[i], float(data.fx_norm[i]), crop, rng)
         xs.append(img)
         zs.append(np.where(np.isfinite(z) & (z > 0), z * (CANONICAL_FX_NORM / fxn), 0.0))
     x = torch.from_numpy(np.stack(xs)).permute(0, 3, 1, 2).float().div_(255.0)
@@ -260,8 +215,6 @@ def train(train_data: DepthData, val_data: DepthData, work_dir: str | Path, sett
         if start_net.cfg.to_dict() != settings.net.to_dict():
             raise InputError("the --init weights have another network configuration", path=init)
         net.load_state_dict(start_net.state_dict())
-    if settings.photometric not in PHOTOMETRIC:
-        raise InputError(f"--photometric must be one of {', '.join(PHOTOMETRIC)}, got {settings.photometric!r}")
     if settings.freeze_encoder:
         if init is None:
             raise InputError("--freeze-encoder fine-tunes given weights: name them with --init")
@@ -296,7 +249,7 @@ def train(train_data: DepthData, val_data: DepthData, work_dir: str | Path, sett
         t0, running = time.time(), []
         for b in range(steps_per_epoch):
             idx = order[b * settings.batch_size:(b + 1) * settings.batch_size]
-            x, z = make_batch(train_data, idx, settings.crop, rng, device, settings.photometric)
+            x, z = make_batch(train_data, idx, settings.crop, rng, device)
             pred, _ = net(x)
             loss = depth_loss(pred, z, settings)
             opt.zero_grad(set_to_none=True)
@@ -432,9 +385,7 @@ def train_from_dataset(data_dir: str | Path | list, *, work_dir: str | Path, out
         "training": {**settings_dict(settings), "device": str(resolve_device(settings.device)),
                      "augmentations": ["random crop 0.7-1.0 (field of view follows)", "horizontal flip", "gamma",
                                        "exposure", "white balance", "saturation", "contrast", "vignetting",
-                                       "gaussian blur"] + (["unsharp-mask sharpening"]
-                                                           if settings.photometric == "strong" else [])
-                                      + ["sensor noise", "JPEG artefacts"],
+                                       "gaussian blur", "sensor noise", "JPEG artefacts"],
                      "losses": f"scale-invariant log (lambda {settings.si_lambda}) + {settings.grad_weight} x "
                                "multi-scale log-depth gradient matching",
                      "epochs_run": len(history), "wall_seconds": round(time.time() - t0, 1),
