@@ -393,7 +393,8 @@ def train_from_dataset(data_dir: str | Path | list, *, work_dir: str | Path, out
         "initialised_from": None if init_card is None else {
             "weights": Path(init).name, "data": init_card.get("data"), "training": init_card.get("training"),
             "final": init_card.get("final"), "metrics": init_card.get("metrics"),
-            "reproduce": init_card.get("reproduce"), "initialised_from": init_card.get("initialised_from")},
+            "reproduce": init_card.get("reproduce"), "notes": init_card.get("notes"),
+            "initialised_from": init_card.get("initialised_from")},
         "final": history[-1],
         "metrics": {"procrooms_test": test_metrics},
         "reproduce": command,
