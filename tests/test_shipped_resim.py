@@ -107,3 +107,10 @@ def test_full_and_off_differ_and_seeds_decide_the_variant(held_out, models, tmp_
     assert not np.allclose(off, a)
     np.testing.assert_array_equal(a, b)
     assert not np.allclose(a, c)
+
+
+def test_they_were_trained_on_the_encoding_of_the_depth_network_that_ships():
+    """G and H read the depth network's pooled features: retraining one without the other breaks them."""
+    card = json.loads((weights.models_dir() / "resim.json").read_text())
+    shipped = weights.fingerprint(weights.models_dir() / "depth_net.safetensors")
+    assert card["data"] and all(d["annotation"] == shipped for d in card["data"])
