@@ -1,6 +1,6 @@
 """Data set generation speed: samples per second of `bouncecomp dataset generate` on this machine.
 
-    .venv/bin/python benchmarks/bench_dataset.py [--config paper] [--workers 2] [--n 480] [--size 160x120]
+    .venv/bin/python benchmarks/bench_dataset.py [--config paper|product|cluttered] [--workers 2] [--n 480] [--size 160x120]
 
 Runs the real generator twice into temporary folders: N/2 and N samples, each
 as one shard per worker (so both runs start the same number of worker
@@ -35,7 +35,7 @@ FULL, FULL_SHARD = 50000, 1000
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--config", default="paper", choices=("paper", "product"))
+    ap.add_argument("--config", default="paper", choices=("paper", "product", "cluttered"))
     ap.add_argument("--workers", type=int, default=os.cpu_count() or 2)
     ap.add_argument("--n", type=int, default=480)
     ap.add_argument("--size", default="160x120")
