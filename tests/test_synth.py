@@ -350,7 +350,6 @@ def test_shards_hold_every_field(small_set):
     assert z["scene_id"].tolist() == [i // 5 for i in range(SHARD)]
 
 
-@pytest.mark.slow
 def _sleep_or_fail(job: dict) -> bytes:
     """A worker job for the executor test: fail at once, or sleep."""
     import time
@@ -375,6 +374,7 @@ def test_a_failing_job_ends_the_local_run_at_once():
     assert not multiprocessing.active_children()
 
 
+@pytest.mark.slow
 def test_ray_executor_matches_local_processes(small_set, tmp_path):
     ray = pytest.importorskip("ray")
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
