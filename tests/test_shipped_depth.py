@@ -58,3 +58,20 @@ def test_real_nyu_numbers_match_the_card():
     for kind in ("unscaled", "median_scaled"):
         assert ours[kind]["absrel"] < prior[kind]["absrel"]
         assert ours[kind]["rmse"] < prior[kind]["rmse"]
+
+
+@pytest.mark.skipif(real_nyu_dir() is None, reason="the real NYU samples are not beside this checkout")
+def test_the_candidate_third_run_beats_the_prior_on_every_real_number_its_card_gives():
+    """models/depth_net_run3 (lived-in rooms; not shipped until G and H are retrained on its encoder)."""
+    from bouncecomp.depth.learned import LearnedDepth
+    from bouncecomp.evaluate.depth_eval import evaluate_backend, nyu_frames
+
+    path = weights.models_dir() / "depth_net_run3.safetensors"
+    frames = nyu_frames(real_nyu_dir())
+    ours, prior = evaluate_backend(LearnedDepth(path), frames), evaluate_backend("prior", frames)
+    card = json.loads(path.with_suffix(".json").read_text())["metrics"]["nyu_real"]["learned"]
+    for kind in ("unscaled", "median_scaled"):
+        for metric in ("absrel", "rmse", "delta1"):
+            assert ours[kind][metric] == pytest.approx(card[kind][metric], abs=2e-3)
+        assert ours[kind]["absrel"] < prior[kind]["absrel"] and ours[kind]["rmse"] < prior[kind]["rmse"]
+        assert ours[kind]["delta1"] > prior[kind]["delta1"]
