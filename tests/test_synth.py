@@ -18,6 +18,7 @@ from typer.testing import CliRunner
 from bouncecomp.cli import app
 from bouncecomp.errors import InputError
 from bouncecomp.synth import dataset, shardio
+from bouncecomp.synth.clutter import lived_in_room
 from bouncecomp.synth.rooms import ROOM_KINDS, VOCABULARY, generate_room
 from bouncecomp.synth.samples import RoomCache, make_sample, synth_config, usable_room
 from bouncecomp.synth.shapes import Part, inside, part_footprint, polygons_overlap, raycast, solid_mesh
@@ -130,7 +131,7 @@ def _check_pieces_apart_and_inside(r):
 
 @pytest.fixture(scope="module")
 def cluttered_rooms():
-    return [generate_room(SEED, s, clutter=True) for s in range(12)]
+    return [lived_in_room(SEED, s) for s in range(12)]
 
 
 def test_a_cluttered_room_is_its_furnished_twin_plus_clutter(rooms, cluttered_rooms):

@@ -29,7 +29,8 @@ import math
 import numpy as np
 
 from . import textures as tx
-from .rooms import Material, Piece, Room, WallSegment, _Builder, _covered, _finish, _place, _Placer, _slab_rects, _u
+from .rooms import (Material, Piece, Room, _Builder, _covered, _finish, _place, _Placer, _slab_rects, _u,
+                    generate_room, walls_of)
 from .shapes import Part, raycast
 
 PROP_SLOTS = 8
@@ -274,9 +275,15 @@ def _under_ceiling(rng, room: Room, mats: dict[str, int]) -> None:
                                    mats["metal"] if rng.random() < 0.5 else mats[_slot(rng)]))
 
 
-def clutter_room(room: Room, walls: list[WallSegment], mats: dict[str, int], rng: np.random.Generator) -> Room:
+def lived_in_room(seed: int, scene_id: int, variant: int = 0) -> Room:
+    """Room ``scene_id`` of the data set with ``seed`` (``rooms.generate_room``), made lived-in."""
+    return clutter_room(generate_room(seed, scene_id, variant), clutter_rng(seed, scene_id, variant))
+
+
+def clutter_room(room: Room, rng: np.random.Generator) -> Room:
     """Make a furnished room lived-in (in place, and returned): finishes, props, things on tops, ceiling."""
-    mats = dict(mats)
+    walls = walls_of(room)
+    mats = room.slots
     _finishes(rng, room, mats)
     _prop_materials(rng, room, mats)
     placer = _Placer(room)

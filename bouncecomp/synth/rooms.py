@@ -113,6 +113,8 @@ class Room:
     lights: list[Light] = field(default_factory=list)
     ambient: tuple[float, float, float] = (0.15, 0.15, 0.15)
     floor_surface: str = "wood"
+    slots: dict[str, int] = field(default_factory=dict)
+    """Material slot name (wall, floor, wood1, ...) -> index into ``materials`` (two slots may share one)."""
 
     @property
     def shape(self) -> str:
@@ -795,11 +797,10 @@ def room_rng(seed: int, scene_id: int, variant: int = 0) -> np.random.Generator:
     return np.random.default_rng(np.random.SeedSequence([int(seed), 1, int(scene_id), int(variant)]))
 
 
-def generate_room(seed: int, scene_id: int, variant: int = 0, clutter: bool = False) -> Room:
+def generate_room(seed: int, scene_id: int, variant: int = 0) -> Room:
     """Draw room ``scene_id`` of the data set with ``seed``: the same arguments always give the same room.
 
-    ``variant`` > 0 draws a replacement (used when no camera fits in variant 0). ``clutter``: the
-    lived-in twin of the room (``clutter.py``): the same plan and furniture, plus clutter and rougher finishes.
+    ``variant`` > 0 draws a replacement (used when no camera fits in variant 0).
     """
     rng = room_rng(seed, scene_id, variant)
     kind = list(ROOM_KINDS)[int(rng.integers(len(ROOM_KINDS)))]
@@ -840,6 +841,7 @@ def generate_room(seed: int, scene_id: int, variant: int = 0, clutter: bool = Fa
     names = list(palette)
     room.materials = [palette[n] for n in names]
     mats = {n: i for i, n in enumerate(names)}
+    room.slots = dict(mats)
 
     walls = _floor_plan(rng, room)
     accent_wall = int(rng.integers(len(walls)))
@@ -904,11 +906,12 @@ def generate_room(seed: int, scene_id: int, variant: int = 0, clutter: bool = Fa
             _place(rng, room, placer, VOCABULARY[name](rng), walls, mats, tries=15)
 
     _lights(rng, room, walls, sun_window, mats)
-    if clutter:
-        from .clutter import clutter_room, clutter_rng  # clutter.py builds on this module's helpers
-
-        clutter_room(room, walls, mats, clutter_rng(seed, scene_id, variant))
     return room
+
+
+def walls_of(room: Room) -> list[WallSegment]:
+    """The wall segments of a room's floor plan (a function of its size and notch alone)."""
+    return _floor_plan(None, room)
 
 
 def _opening_parts(room: Room, w: WallSegment, s0, s1, y0, y1, what, mats, rng):

@@ -21,6 +21,7 @@ from ..errors import InputError, ShotError
 from ..geometry import SceneGeometry
 from ..physics import resolve_throw, simulate
 from .render import RoomScene
+from .clutter import lived_in_room
 from .rooms import Room, generate_room
 from .shapes import closest_surface_points, inside, raycast, solid_mesh
 from .views import View, sample_view
@@ -121,7 +122,7 @@ class RoomCache:
 def usable_room(cfg: SynthConfig, seed: int, scene_id: int, variants: int = 20) -> Room:
     """Room ``scene_id``, redrawn (deterministically) in the rare case no camera fits in it."""
     for variant in range(variants):
-        room = generate_room(seed, scene_id, variant, clutter=cfg.clutter)
+        room = (lived_in_room if cfg.clutter else generate_room)(seed, scene_id, variant)
         probe = np.random.default_rng(np.random.SeedSequence([int(seed), 3, int(scene_id), variant]))
         if _draw_view(room, probe, cfg, tries=200) is not None:
             return room
