@@ -375,6 +375,31 @@ def test_a_failing_job_ends_the_local_run_at_once():
     assert not multiprocessing.active_children()
 
 
+def _thread_env(job: dict) -> bytes:
+    """A worker job for the executor test: the thread-pool variables the worker was started with."""
+    import os
+
+    return json.dumps({k: os.environ.get(k) for k in job["keys"]}).encode()
+
+
+def test_local_workers_start_with_single_threaded_math_libraries(monkeypatch):
+    import os
+
+    from bouncecomp.synth import executors
+
+    for k in executors.THREAD_ENV:
+        monkeypatch.delenv(k, raising=False)
+    seen = []
+    executors._run_local([{"keys": list(executors.THREAD_ENV)}], lambda job, out: seen.append(json.loads(out)), 1,
+                         None, job_fn=_thread_env)
+    assert seen == [executors.THREAD_ENV]
+    assert not any(k in os.environ for k in executors.THREAD_ENV)  # this process's environment is as it was
+    monkeypatch.setenv("OMP_NUM_THREADS", "3")  # a value the user set wins
+    executors._run_local([{"keys": ["OMP_NUM_THREADS"]}], lambda job, out: seen.append(json.loads(out)), 1,
+                         None, job_fn=_thread_env)
+    assert seen[-1] == {"OMP_NUM_THREADS": "3"}
+
+
 @pytest.mark.slow
 def test_ray_executor_matches_local_processes(small_set, tmp_path):
     ray = pytest.importorskip("ray")
