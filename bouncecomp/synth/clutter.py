@@ -58,11 +58,10 @@ def _any_colour(rng) -> tuple[float, float, float]:
 
 def _finishes(rng, room: Room, mats: dict[str, int]) -> None:
     """Rougher walls, floors and ceilings: replaces the room's shell materials in place."""
-    def put(slot, pattern, colour, tile, rough, surface, metal=0.0):
+    def put(slot, pattern, colour, tile, rough, surface):
         old = room.materials[mats[slot]]
-        tile = (tile, tile) if np.isscalar(tile) else tuple(tile)
-        room.materials[mats[slot]] = Material(slot, pattern, tuple(float(c) for c in colour), tile, rough, metal,
-                                              None, surface, int(rng.integers(2 ** 31)), None, old.stretch)
+        room.materials[mats[slot]] = Material(slot, pattern, tuple(float(c) for c in colour), (tile, tile), rough,
+                                              0.0, None, surface, int(rng.integers(2 ** 31)), None, old.stretch)
 
     for slot in ("wall", "wall_accent"):
         r = rng.random()
@@ -162,7 +161,7 @@ def rack(rng) -> Piece:
             b.box_on((t, h, t), sx * (w - t) / 2, 0, sz * (d - t) / 2, frame)
     n = int(rng.integers(3, 6))
     for k in range(n):
-        y = 0.08 + k * (h - 0.1) / (n - 1) if n > 1 else h - 0.03
+        y = 0.08 + k * (h - 0.1) / (n - 1)
         b.box_on((w, 0.025, d), 0, min(y, h - 0.025), 0, frame)
         if k == n - 1:
             break

@@ -643,8 +643,9 @@ class WallSegment:
         return np.asarray(self.a) + s * self.direction + off * np.asarray(self.inward)
 
 
-def _floor_plan(rng, room: Room) -> list[WallSegment]:
-    """The walls of the plan, counter-clockwise polygon vertices -> segments with inward normals."""
+def walls_of(room: Room) -> list[WallSegment]:
+    """The walls of the plan, counter-clockwise polygon vertices -> segments with inward normals
+    (a function of the room's size and notch alone)."""
     W, D = room.width, room.depth
     if room.notch is None:
         poly = [(0, 0), (W, 0), (W, D), (0, D)]
@@ -843,7 +844,7 @@ def generate_room(seed: int, scene_id: int, variant: int = 0) -> Room:
     mats = {n: i for i, n in enumerate(names)}
     room.slots = dict(mats)
 
-    walls = _floor_plan(rng, room)
+    walls = walls_of(room)
     accent_wall = int(rng.integers(len(walls)))
     # Openings: a door on one wall, windows on others.
     openings: dict[int, list] = {k: [] for k in range(len(walls))}
@@ -907,11 +908,6 @@ def generate_room(seed: int, scene_id: int, variant: int = 0) -> Room:
 
     _lights(rng, room, walls, sun_window, mats)
     return room
-
-
-def walls_of(room: Room) -> list[WallSegment]:
-    """The wall segments of a room's floor plan (a function of its size and notch alone)."""
-    return _floor_plan(None, room)
 
 
 def _opening_parts(room: Room, w: WallSegment, s0, s1, y0, y1, what, mats, rng):
