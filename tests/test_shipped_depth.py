@@ -53,25 +53,10 @@ def test_real_nyu_numbers_match_the_card():
         assert ours[kind]["absrel"] == pytest.approx(card["learned"][kind]["absrel"], abs=2e-3)
         assert ours[kind]["delta1"] == pytest.approx(card["learned"][kind]["delta1"], abs=2e-3)
         assert prior[kind]["absrel"] == pytest.approx(card["prior"][kind]["absrel"], abs=2e-3)
-    # Where it stands today (the card and README say so): better than the prior on AbsRel and RMSE,
-    # unscaled and median-scaled; not yet on delta < 1.25.
+        assert ours[kind]["rmse"] == pytest.approx(card["learned"][kind]["rmse"], abs=2e-3)
+    # Where it stands (the card and README say so): better than the layout prior on every number, unscaled
+    # and median-scaled.
     for kind in ("unscaled", "median_scaled"):
         assert ours[kind]["absrel"] < prior[kind]["absrel"]
         assert ours[kind]["rmse"] < prior[kind]["rmse"]
-
-
-@pytest.mark.skipif(real_nyu_dir() is None, reason="the real NYU samples are not beside this checkout")
-def test_the_candidate_third_run_beats_the_prior_on_every_real_number_its_card_gives():
-    """models/depth_net_run3 (lived-in rooms; not shipped until G and H are retrained on its encoder)."""
-    from bouncecomp.depth.learned import LearnedDepth
-    from bouncecomp.evaluate.depth_eval import evaluate_backend, nyu_frames
-
-    path = weights.models_dir() / "depth_net_run3.safetensors"
-    frames = nyu_frames(real_nyu_dir())
-    ours, prior = evaluate_backend(LearnedDepth(path), frames), evaluate_backend("prior", frames)
-    card = json.loads(path.with_suffix(".json").read_text())["metrics"]["nyu_real"]["learned"]
-    for kind in ("unscaled", "median_scaled"):
-        for metric in ("absrel", "rmse", "delta1"):
-            assert ours[kind][metric] == pytest.approx(card[kind][metric], abs=2e-3)
-        assert ours[kind]["absrel"] < prior[kind]["absrel"] and ours[kind]["rmse"] < prior[kind]["rmse"]
         assert ours[kind]["delta1"] > prior[kind]["delta1"]
