@@ -50,10 +50,9 @@ def test_real_nyu_numbers_match_the_card():
     ours, prior = evaluate_backend("learned", frames), evaluate_backend("prior", frames)
     card = json.loads((weights.models_dir() / "depth_net.json").read_text())["metrics"]["nyu_real"]
     for kind in ("unscaled", "median_scaled"):
-        assert ours[kind]["absrel"] == pytest.approx(card["learned"][kind]["absrel"], abs=2e-3)
-        assert ours[kind]["delta1"] == pytest.approx(card["learned"][kind]["delta1"], abs=2e-3)
+        for metric in ("absrel", "rmse", "delta1"):
+            assert ours[kind][metric] == pytest.approx(card["learned"][kind][metric], abs=2e-3)
         assert prior[kind]["absrel"] == pytest.approx(card["prior"][kind]["absrel"], abs=2e-3)
-        assert ours[kind]["rmse"] == pytest.approx(card["learned"][kind]["rmse"], abs=2e-3)
     # Where it stands (the card and README say so): better than the layout prior on every number, unscaled
     # and median-scaled.
     for kind in ("unscaled", "median_scaled"):
