@@ -108,8 +108,11 @@ def _shot_options(
     depth_model: Annotated[Optional[str], typer.Option(help="Local folder or hub id of a transformers depth model (hf backend).")] = None,
     fov: Annotated[Optional[float], typer.Option(help="Horizontal field of view in degrees when the photo has no EXIF focal length [default: 60].")] = None,
     focal_px: Annotated[Optional[float], typer.Option(help="Focal length in pixels; overrides EXIF and --fov.")] = None,
-    pitch: Annotated[Optional[float], typer.Option(help="Degrees the camera looks down; gravity when no floor is found [default: 0].")] = None,
-    camera_height: Annotated[Optional[float], typer.Option(help="Camera height above the floor in metres (prior depth) [default: 1.5].")] = None,
+    pitch: Annotated[Optional[float], typer.Option(help="Degrees the camera looks down; wins over the photo's lines [default: from the lines, else 0].")] = None,
+    roll: Annotated[Optional[float], typer.Option(help="Degrees the camera is turned about its axis, + when the horizon rises to the right [default: from the lines, else 0].")] = None,
+    calibrate: Annotated[Optional[bool], typer.Option("--calibrate/--no-calibrate", help="Read pitch, roll and (without EXIF) focal length from the photo's lines [default: on].")] = None,
+    camera_height: Annotated[Optional[float], typer.Option(help="Camera height above the floor in metres: the prior's room, and the scale of estimated depth [default: 1.5 for the prior].")] = None,
+    scale: Annotated[Optional[str], typer.Option(help="Metric scale of estimated depth: network or camera-height [default: network; camera-height when --camera-height is given].")] = None,
     start: Annotated[Optional[str], typer.Option(help="Start pixel U,V [default: centre column, 40% down].")] = None,
     start_depth: Annotated[Optional[float], typer.Option(help="Start depth in metres [default: nearest depth whose landing spot is in view].")] = None,
     start_point: Annotated[Optional[str], typer.Option(help="Start as a camera-space point X,Y,Z in metres.")] = None,
@@ -188,11 +191,12 @@ def build_config(opts: dict, photo: Optional[Path]):
         cfg,
         ball=load_ball(o["ball"]) if o["ball"] else cfg.ball,
         surface=load_surface(o["surface"]) if o["surface"] else cfg.surface,
-        camera=update(cfg.camera, fov=o["fov"], focal_px=o["focal_px"], pitch=o["pitch"],
-                      camera_height=o["camera_height"]),
+        camera=update(cfg.camera, fov=o["fov"], focal_px=o["focal_px"], pitch=o["pitch"], roll=o["roll"],
+                      calibrate=o["calibrate"], camera_height=o["camera_height"]),
         depth=update(cfg.depth, backend=o["depth_backend"], path=None if o["depth"] is None else str(o["depth"]),
                      scale=o["depth_scale"], model=o["depth_model"]),
-        geometry=update(cfg.geometry, max_triangles=o["max_triangles"]),
+        geometry=update(cfg.geometry, max_triangles=o["max_triangles"],
+                        scale=o["scale"] or ("camera-height" if o["camera_height"] is not None else None)),
         throw=update(cfg.throw, start_uv=_floats(o["start"], 2, "--start"), start_depth=o["start_depth"],
                      start_point=_floats(o["start_point"], 3, "--start-point"), speed=o["speed"],
                      aim_uv=_floats(o["aim"], 2, "--aim"), direction=_floats(o["direction"], 3, "--direction"),
@@ -247,6 +251,7 @@ def render_cmd(
     summary = {
         "photo": str(photo), "output": str(folder), "outputs": [str(f) for f in folders], "frames": len(result.frames), "fps": cfg.export.fps,
         "depth_backend": result.depth_backend, "intrinsics": result.intrinsics.to_dict(),
+        "camera": result.camera.to_dict(), "gravity_source": result.geometry.gravity_source,
         "bounces": [round(float(result.trajectory.t[i]), 4) for i in result.trajectory.bounces()],
         "timings_s": {k: round(v, 4) for k, v in result.timings.items()}, "notes": result.notes,
     }
@@ -266,9 +271,15 @@ def _validate(cfg) -> None:
         (cfg.geometry.max_triangles >= 100, f"--max-triangles must be >= 100, got {cfg.geometry.max_triangles}"),
         (cfg.render.platform in ("auto", "egl", "osmesa"), f"--gl must be auto, egl or osmesa, got {cfg.render.platform!r}"),
         (cfg.camera.focal_px is None or cfg.camera.focal_px > 0, "--focal-px must be positive"),
-        (1 <= cfg.camera.fov <= 170, f"--fov must be in [1, 170] degrees, got {cfg.camera.fov}"),
-        (-89 <= cfg.camera.pitch <= 89, f"--pitch must be in [-89, 89] degrees, got {cfg.camera.pitch}"),
-        (cfg.camera.camera_height > 0, "--camera-height must be positive"),
+        (cfg.camera.fov is None or 1 <= cfg.camera.fov <= 170, f"--fov must be in [1, 170] degrees, got {cfg.camera.fov}"),
+        (cfg.camera.pitch is None or -89 <= cfg.camera.pitch <= 89,
+         f"--pitch must be in [-89, 89] degrees, got {cfg.camera.pitch}"),
+        (cfg.camera.roll is None or -45 <= cfg.camera.roll <= 45,
+         f"--roll must be in [-45, 45] degrees, got {cfg.camera.roll}"),
+        (cfg.camera.camera_height is None or 0 < cfg.camera.camera_height <= 100,
+         "--camera-height must be in (0, 100] metres"),
+        (cfg.geometry.scale in ("network", "camera-height"),
+         f"--scale must be network or camera-height, got {cfg.geometry.scale!r}"),
         (1 <= cfg.render.samples <= 8, f"--samples must be in [1, 8], got {cfg.render.samples}"),
         (0 <= cfg.render.shadow_softness <= 1, f"--shadow-softness must be in [0, 1], got {cfg.render.shadow_softness}"),
         (cfg.render.light is None or -90 <= cfg.render.light[1] <= 90, "--light elevation must be in [-90, 90] degrees"),
@@ -519,6 +530,43 @@ def depth_cmd(
             loaded, depth = estimate_depth(photo, cfg)
             paths = write_depth_maps(depth.z, out_dir, Path(photo).stem)
             err.print(f"  [green]✓[/] {photo} ({depth.source}) -> {', '.join(p.name for p in paths)}")
+
+
+@app.command("calibrate", help="Read the camera from the photo's lines: pitch, roll, focal length and how "
+                               "confident that is; writes OUT/<stem>_calibration.png (segments by direction, "
+                               "the horizon) to check before trusting a shot, and <stem>_calibration.json.")
+def calibrate_cmd(
+    photo: Annotated[Path, typer.Argument(help="The photo.", show_default=False)],
+    *,
+    out_dir: Annotated[Path, typer.Option("--out", "-o", help="Output folder.")] = Path("calibration"),
+    fov: Annotated[Optional[float], typer.Option(help="Horizontal field of view in degrees, if known [default: EXIF, else from the lines].")] = None,
+    focal_px: Annotated[Optional[float], typer.Option(help="Focal length in pixels, if known; overrides EXIF and --fov.")] = None,
+    seed: Annotated[int, typer.Option(help="Seed of the vanishing-point search.")] = 0,
+    as_json: Annotated[bool, typer.Option("--json", help="Print the result as JSON on stdout.")] = False,
+) -> None:
+    _setup_logging(as_json)
+    with _boundary("nothing was written"):
+        from .config import CameraSettings, ShotConfig
+        from .export import write_calibration
+        from .pipeline import calibrate_photo
+
+        if fov is not None and not 1 <= fov <= 170:
+            raise InputError(f"--fov must be in [1, 170] degrees, got {fov}")
+        if focal_px is not None and not focal_px > 0:
+            raise InputError(f"--focal-px must be positive, got {focal_px}")
+        _, work, camera = calibrate_photo(photo, ShotConfig(camera=CameraSettings(fov=fov, focal_px=focal_px),
+                                                            seed=seed))
+        paths = write_calibration(work, camera, out_dir, photo.stem)
+    c, d = camera.calibration, camera.to_dict()
+    if as_json:
+        out.print_json(json.dumps({**d, "outputs": [str(p) for p in paths]}))
+        return
+    out.print(f"pitch {d['pitch_deg']:.1f} deg ({d['sources']['pitch']}), roll {d['roll_deg']:.1f} deg "
+              f"({d['sources']['roll']}), focal {d['focal_px']:.0f} px ({d['sources']['focal']}), "
+              f"confidence {c.confidence:.2f}")
+    if c.note:
+        out.print(f"note: {c.note}")
+    out.print(f"overlay: {paths[0]}")
 
 
 @app.command("version", help="Print the version.")

@@ -218,14 +218,33 @@ def load_surface(name_or_path: str) -> Surface:
 # ---------------------------------------------------------------------------
 @dataclass(frozen=True)
 class CameraSettings:
-    fov: float = 60.0
-    """Horizontal field of view in degrees, used when the photo has no EXIF focal length."""
+    fov: Optional[float] = None
+    """Horizontal field of view in degrees; None: EXIF, else the photo's lines, else DEFAULT_FOV."""
     focal_px: Optional[float] = None
     """Focal length in pixels of the full-size photo; overrides EXIF and fov."""
-    pitch: float = 0.0
-    """Degrees the camera looks down (negative: up); used for gravity when no floor is found."""
-    camera_height: float = 1.5
-    """Assumed camera height above the floor in metres (the prior depth backend)."""
+    pitch: Optional[float] = None
+    """Degrees the camera looks down (negative: up); None: from the photo's lines, else 0."""
+    roll: Optional[float] = None
+    """Degrees about the optical axis, positive when the horizon rises to the right; None: from the lines, else 0."""
+    camera_height: Optional[float] = None
+    """Camera height above the floor in metres: the prior's room (1.5 when None) and, given, the metric
+    scale of an estimated depth (the camera is put this high above the fitted floor)."""
+    calibrate: bool = True
+    """Read pitch, roll and (without EXIF) the focal length from the photo's lines."""
+
+    @property
+    def pitch_or_level(self) -> float:
+        return 0.0 if self.pitch is None else float(self.pitch)
+
+    @property
+    def height_or_default(self) -> float:
+        return DEFAULT_CAMERA_HEIGHT if self.camera_height is None else float(self.camera_height)
+
+
+DEFAULT_FOV = 60.0
+"""Horizontal field of view assumed when neither EXIF, the user nor the lines give one."""
+DEFAULT_CAMERA_HEIGHT = 1.5
+"""Camera height the prior's box room assumes when none is given."""
 
 
 @dataclass(frozen=True)
@@ -250,6 +269,9 @@ class GeometrySettings:
     """Cut a triangle whose depth span exceeds this fraction of its nearest depth."""
     max_depth: float = 30.0
     """Depth beyond this (metres) is treated as no surface."""
+    scale: str = "network"
+    """Metric scale of an estimated depth once its floor is upright: "network" (the estimate's own) or
+    "camera-height" (the camera camera_height above the floor; giving --camera-height asks for it)."""
 
 
 @dataclass(frozen=True)

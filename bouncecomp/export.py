@@ -405,6 +405,7 @@ def trajectory_record(shot, outputs: list[dict] | None = None) -> dict:
         "coordinates": "camera space, OpenCV: +x right, +y down, +z forward, metres; pixels: (0,0) is the "
                        "centre of the top-left pixel",
         "intrinsics": shot.intrinsics.to_dict(),
+        "camera": shot.camera.to_dict(),
         "gravity": [float(v) for v in shot.geometry.gravity],
         "gravity_source": shot.geometry.gravity_source,
         "floor": None if shot.geometry.floor is None else {
@@ -585,6 +586,7 @@ def write_shot(shot, out_root: str | Path, *, name: str | None = None) -> Path:
         (tmp / "trajectory.json").write_text(json.dumps(trajectory_record(shot, outputs), indent=1))
         save_shot(cfg, tmp / "shot.toml", extra={
             "depth_backend": shot.depth_backend, "intrinsics": K.to_dict(),
+            "camera": {k: v for k, v in shot.camera.to_dict().items() if k != "lines"},
             "gravity_source": shot.geometry.gravity_source, "bouncecomp": __version__})
         _replace_dir(tmp, final)
     except BaseException:
@@ -629,6 +631,27 @@ def write_depth_maps(z: np.ndarray, out_dir: str | Path, stem: str) -> list[Path
         np.save(fh, z)
     _write_png(tmp[1], mm)
     _write_png(tmp[2], _depth_preview(z))
+    for t, p in zip(tmp, paths):
+        t.replace(p)
+    return paths
+
+
+def write_calibration(rgb: np.ndarray, camera, out_dir: str | Path, stem: str) -> list[Path]:
+    """``<stem>_calibration.png`` (the segments coloured by the room direction they follow, the horizon)
+    and ``<stem>_calibration.json`` (the camera used and what the lines said); each written to a
+    temporary name and renamed, so none is ever half-written.
+
+    ``rgb`` is the image the lines were found on, ``camera`` the pipeline's CameraUsed.
+    """
+    from .calibrate import overlay
+
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    paths = [out_dir / f"{stem}_calibration.png", out_dir / f"{stem}_calibration.json"]
+    tmp = [p.with_name(f".{p.name}.tmp{p.suffix}") for p in paths]
+    focal = camera.intrinsics.fx * rgb.shape[1] / camera.intrinsics.width
+    _write_png(tmp[0], overlay(rgb, camera.calibration, focal) if camera.calibration is not None else rgb)
+    tmp[1].write_text(json.dumps(camera.to_dict(), indent=1) + "\n")
     for t, p in zip(tmp, paths):
         t.replace(p)
     return paths

@@ -12,7 +12,7 @@ from typing import Optional
 
 import numpy as np
 
-from .camera import Intrinsics, unproject
+from .camera import Intrinsics, unproject, unproject_depth
 from .config import CameraSettings, GeometrySettings
 
 log = logging.getLogger("bouncecomp")
@@ -22,6 +22,19 @@ FLOOR_MAX_TILT_DEG = 30.0
 # RANSAC looks for the floor in the lower part of the image only.
 FLOOR_SEARCH_FROM_ROW = 0.45
 FLOOR_MIN_INLIER_FRACTION = 0.05
+# With gravity from the lines, the floor is searched this far around it: learned depth tilts real floors
+# by 10-50 degrees, and the depth's tilted floor is still the best guide to which pixels are floor.
+UPRIGHT_SEARCH_DEG = 60.0
+USABLE_UPRIGHT = 0.5
+# Lines and the depth's own floor agree when their normals are this close; then the floor's normal is
+# held to the lines' gravity and the depth only sets its height.
+AGREE_DEG = 8.0
+# How far the depth's own floor normal is trusted against the lines: a measured map (a sensor, a render)
+# is trusted fully, a network's estimate hardly (it is what tilts floors).
+MEASURED_FLOOR_CONFIDENCE = 1.0
+ESTIMATED_FLOOR_CONFIDENCE = 0.3
+# The depth remap z' = A z^b that makes an estimated floor upright keeps b in this range.
+REMAP_EXPONENT = (0.5, 2.5)
 
 
 @dataclass(frozen=True)
@@ -53,9 +66,26 @@ class SceneGeometry:
     floor: Optional[Plane]
     """The floor found by RANSAC, or None when gravity came from --pitch."""
     gravity_source: str
-    """"floor" or "pitch"."""
+    """"floor" (the depth's floor plane), "lines" (the photo's vanishing points), "user" (--pitch/--roll)
+    or "pitch" (no floor and no lines: the default or given pitch)."""
     stride: int
     """Grid step in pixels of the processed depth map."""
+    depth_z: Optional[np.ndarray] = None
+    """(H, W) float32 metres: the depth map the mesh was built from, when it was made consistent with
+    the upright floor (None: the input depth as it was)."""
+    notes: tuple[str, ...] = ()
+    """What the stage decided and why (which source won, how the depth was changed)."""
+
+
+@dataclass(frozen=True)
+class Upright:
+    """Gravity known from outside the depth map (the photo's lines), and how far to trust it."""
+
+    down: np.ndarray
+    """(3,) unit gravity direction, camera space."""
+    confidence: float
+    """0-1, as the source rates itself; below USABLE_UPRIGHT the depth decides alone."""
+    source: str = "lines"
 
 
 def grid_stride(width: int, height: int, max_triangles: int) -> int:
@@ -106,11 +136,12 @@ def gravity_from_pitch(pitch_deg: float, g: float = 9.81) -> np.ndarray:
 
 
 def find_floor(points: np.ndarray, expected_down: np.ndarray, *, seed: int = 0,
-               threshold: float | None = None, attempts: int = 4) -> Optional[Plane]:
+               threshold: float | None = None, attempts: int = 4,
+               max_tilt_deg: float = FLOOR_MAX_TILT_DEG) -> Optional[Plane]:
     """RANSAC over (n, 3) points from the lower image: the lowest near-horizontal plane.
 
     Several planes are peeled off in turn; of those whose normal is within
-    FLOOR_MAX_TILT_DEG of ``expected_down`` and which hold enough points, the one
+    ``max_tilt_deg`` of ``expected_down`` and which hold enough points, the one
     farthest below the camera wins, so a table top does not pass for the floor.
     """
     pts = np.asarray(points, dtype=np.float64)
@@ -135,7 +166,7 @@ def find_floor(points: np.ndarray, expected_down: np.ndarray, *, seed: int = 0,
         n, d = _refine_plane(remaining, n, d, threshold)
         frac = len(inliers) / total
         tilt = math.degrees(math.acos(np.clip(-n @ down, -1, 1)))
-        if tilt <= FLOOR_MAX_TILT_DEG and frac >= FLOOR_MIN_INLIER_FRACTION:
+        if tilt <= max_tilt_deg and frac >= FLOOR_MIN_INLIER_FRACTION:
             if best is None or d > best.offset:
                 best = Plane(n, float(d), frac)
         mask = np.ones(len(remaining), dtype=bool)
@@ -186,24 +217,165 @@ def _refine_plane(pts: np.ndarray, n: np.ndarray, d: float, threshold: float) ->
     return n, d
 
 
+def _ransac_threshold(z: np.ndarray) -> float:
+    return max(0.02, 0.01 * float(np.median(z)))
+
+
+def upright_floor(z: np.ndarray, valid: np.ndarray, K: Intrinsics, upright: Upright, *, measured: bool,
+                  seed: int = 0, camera_height: Optional[float] = None
+                  ) -> tuple[Optional[Plane], Optional[np.ndarray], str, list[str]]:
+    """The floor with its normal held to gravity from the lines, and the depth made consistent with it.
+
+    (H, W) depth in metres -> (floor or None, corrected depth (H, W) float32 or None when the depth is kept,
+    the source of gravity ("lines" or "floor"), notes).
+
+    1. The depth's own floor is found around the lines' down direction (UPRIGHT_SEARCH_DEG wide): even
+       tilted, it says which pixels are floor.
+    2. The more confident source wins the floor's normal: a measured map (``measured``: a sensor, a
+       render) rates its floor MEASURED_FLOOR_CONFIDENCE and keeps it (only a user's --pitch/--roll,
+       rated 1, ties and then holds it); a network's estimate rates it ESTIMATED_FLOOR_CONFIDENCE, so
+       usable lines hold it upright. A note says so when they disagree by more than AGREE_DEG. A
+       measured map held upright keeps its depth; the floor's height is the median of its floor
+       pixels along gravity (least squares with the normal fixed, made robust).
+    3. Estimated depth is remapped, z' = A z^b, with b fitted on the floor's pixels so that they lie
+       on a plane normal to gravity: a tilted floor is a depth range squeezed or stretched with
+       distance, and a remap of depth alone keeps everything standing on the floor standing where it
+       stood (an object's feet and the floor beside them have the same depth, so they move together).
+       A then sets the metric scale: the network's own (the floor pixels keep their geometric-mean
+       depth) or, with ``camera_height``, the camera that high above the floor. Pixels on the floor
+       plane then get its exact depth (ray-plane intersection).
+    """
+    notes: list[str] = []
+    down = np.asarray(upright.down, dtype=np.float64)
+    down = down / np.linalg.norm(down)
+    P = unproject_depth(z.astype(np.float64), K)
+    ray_down = (P @ down) / np.maximum(z, 1e-9)  # down . (x/z, y/z, 1): > 0 below the horizon
+    below = valid & (z > 0) & np.isfinite(z) & (ray_down > math.sin(math.radians(4.0)))
+    step = max(1, int(math.sqrt(z.size / 20000)))
+    sample = below[::step, ::step]
+    pts = P[::step, ::step][sample]
+    # The usual window first, so that a steep plane lower in the frame (a wall's foot) does not win
+    # over a floor the depth only tilts a little; the wide window only when that finds nothing.
+    found = find_floor(pts, down, seed=seed) or find_floor(pts, down, seed=seed, max_tilt_deg=UPRIGHT_SEARCH_DEG)
+    if found is None:
+        notes.append("gravity from the photo's lines; the depth shows no floor, so it is kept as it is")
+        return None, None, upright.source, notes
+    tilt = math.degrees(math.acos(float(np.clip(-found.normal @ down, -1, 1))))
+    thr = _ransac_threshold(z[below])
+    on = below & (np.abs(P @ found.normal + found.offset) < 2 * thr)
+    depth_conf = MEASURED_FLOOR_CONFIDENCE if measured else ESTIMATED_FLOOR_CONFIDENCE
+    who = {"lines": "the photo's lines", "user": "--pitch/--roll"}.get(upright.source, upright.source)
+    if depth_conf > upright.confidence:
+        if tilt > AGREE_DEG:
+            notes.append(f"the depth's floor is {tilt:.1f} deg from the gravity of {who}; the depth is the more "
+                         f"confident ({depth_conf:.1f} against {upright.confidence:.2f}), so its floor is kept")
+        return found, None, "floor", notes
+    if tilt > AGREE_DEG:
+        notes.append(f"the depth's floor is {tilt:.1f} deg from the gravity of {who}, which are the more "
+                     f"confident ({upright.confidence:.2f} against {depth_conf:.1f}) and hold the floor upright")
+    n = -down
+    if measured:  # a measured map is kept; the floor's height is its pixels' median along gravity
+        h = float(np.median(P[on] @ down))
+        return Plane(n, h, found.inlier_fraction), None, upright.source, notes
+
+    # log w = c + b log z on the floor's pixels, w = 1 / (down . ray): a floor 1 m down has depth w.
+    logw, logz = -np.log(ray_down[on]), np.log(z[on])
+    keep = np.ones(len(logz), bool)
+    for _ in range(3):
+        b, c = np.polyfit(logz[keep], logw[keep], 1)
+        r = logw - (c + b * logz)
+        mad = float(np.median(np.abs(r[keep] - np.median(r[keep])))) + 1e-6
+        keep = np.abs(r) < 3.0 * 1.4826 * mad
+    b = float(np.clip(b, *REMAP_EXPONENT))
+    c = float(np.median(logw[keep] - b * logz[keep]))
+    if camera_height is None:  # the network's scale: the floor keeps its geometric-mean depth
+        log_h = float(np.mean(logz[keep]) - c - b * np.mean(logz[keep]))
+        h = math.exp(log_h)
+    else:
+        h = float(camera_height)
+    # The power law is only known over the floor's depths; outside them the ratio z'/z is held at its
+    # value at the nearest end (a far wall keeps the far floor's correction instead of running off).
+    lo, hi = np.percentile(z[on][keep], [2, 98])
+    zc = np.clip(z.astype(np.float64), lo, hi)
+    z1 = h * np.exp(c) * np.power(zc, b) * (z / zc)
+    P1 = P * (z1 / np.maximum(z, 1e-9))[..., None]
+    floor_px = below & (np.abs(P1 @ down - h) < np.maximum(0.02, 0.015 * z1))
+    z_plane = np.where(below, h / np.maximum(ray_down, 1e-9), np.inf)
+    z1, standing = _stand_on_floor(z.astype(np.float64), z1, floor_px, z_plane)
+    notes.append(f"depth made consistent with the upright floor {h:.2f} m below the camera: "
+                 f"{floor_px.mean():.0%} of the pixels set on it, {standing:.0%} moved with the floor at their "
+                 f"feet, the rest remapped z' = {h * math.exp(c):.3f} z^{b:.2f}")
+    return Plane(n, h, found.inlier_fraction), z1.astype(np.float32), upright.source, notes
+
+
+def _stand_on_floor(z: np.ndarray, z_remap: np.ndarray, floor_px: np.ndarray, z_plane: np.ndarray,
+                    discontinuity: float = 0.12, contact: float = 1.33) -> tuple[np.ndarray, float]:
+    """The depth with the floor's pixels on the plane and everything standing on it moved with it.
+
+    Along every column the pixels off the floor are split into runs at depth discontinuities. A run
+    whose lowest pixel sits just above a floor pixel, at a depth within ``contact`` times the floor's
+    there, stands on the floor: the whole run is scaled along its rays by the one factor that puts its
+    foot on the plane, so it keeps its shape and has no step or gap at its feet. Other runs (things
+    in front of the floor, a wall's foot hidden behind a box) take the remapped depth ``z_remap``.
+    (H, W) arrays in metres; returns the new depth and the share of pixels that stood on the floor.
+    """
+    H, W = z.shape
+    brk = np.ones((H, W), bool)
+    brk[1:] = (floor_px[1:] != floor_px[:-1]) | (
+        np.abs(z[1:] - z[:-1]) > discontinuity * np.minimum(z[1:], z[:-1]))
+    # Runs are numbered in column-major order, so every column starts a new one.
+    seg = np.cumsum(brk.T.ravel()) - 1
+    last = np.r_[np.flatnonzero(np.diff(seg)), seg.size - 1]  # flat (column-major) index of each run's end
+    zf, fl, zp = z.T.ravel(), floor_px.T.ravel(), z_plane.T.ravel()
+    below = np.minimum(last + 1, seg.size - 1)
+    at_bottom = (last % H) == H - 1
+    foot = ~fl[last] & ~at_bottom & fl[below]
+    ratio = zf[below] / np.maximum(zf[last], 1e-9)
+    foot &= (ratio < contact) & (ratio > 1 / contact) & np.isfinite(zp[below])
+    scale = np.where(foot, zp[below] / np.maximum(zf[below], 1e-9), np.nan)
+    s = scale[seg].reshape(W, H).T
+    out = np.where(np.isfinite(s), z * np.where(np.isfinite(s), s, 1.0), z_remap)
+    out[floor_px] = z_plane[floor_px]
+    return out, float(np.isfinite(s).mean())
+
+
 def scene_geometry(z: np.ndarray, valid: np.ndarray, K: Intrinsics, settings: GeometrySettings,
-                   camera: CameraSettings, *, g: float = 9.81, seed: int = 0) -> SceneGeometry:
-    """Depth (H, W) metres and its intrinsics -> mesh, floor and gravity."""
-    verts, faces, stride = grid_mesh(z, valid, K, settings)
+                   camera: CameraSettings, *, g: float = 9.81, seed: int = 0,
+                   upright: Optional[Upright] = None, measured: bool = True,
+                   camera_height: Optional[float] = None) -> SceneGeometry:
+    """Depth (H, W) metres and its intrinsics -> mesh, floor and gravity.
+
+    With ``upright`` (gravity from the photo's lines) confident enough, the floor is held to it and
+    an estimated depth (``measured`` False) is made consistent with that floor (``upright_floor``);
+    otherwise the floor is the depth's own, searched around the ``camera.pitch`` axis.
+    """
+    notes: list[str] = []
+    z_mesh, z_fixed, floor = z, None, None
+    lines = upright is not None and upright.confidence >= USABLE_UPRIGHT
+    if lines:
+        floor, z_fixed, source, notes = upright_floor(z, valid, K, upright, measured=measured, seed=seed,
+                                                      camera_height=camera_height)
+        if z_fixed is not None:
+            z_mesh = z_fixed
+    verts, faces, stride = grid_mesh(z_mesh, valid, K, settings)
     if len(faces) == 0:
         from .errors import ShotError
         raise ShotError("the depth map gives no surface to bounce on (every triangle was cut)")
-    expected = gravity_from_pitch(camera.pitch, 1.0)
-    lower = verts[verts[:, 1] / np.maximum(verts[:, 2], 1e-6) * K.fy + K.cy >= FLOOR_SEARCH_FROM_ROW * K.height]
-    floor = find_floor(lower, expected, seed=seed)
+    if lines:
+        gravity = -floor.normal * g if floor is not None else np.asarray(upright.down, float) * g
+    else:
+        expected = gravity_from_pitch(camera.pitch_or_level, 1.0)
+        lower = verts[verts[:, 1] / np.maximum(verts[:, 2], 1e-6) * K.fy + K.cy >= FLOOR_SEARCH_FROM_ROW * K.height]
+        floor = find_floor(lower, expected, seed=seed)
+        if floor is not None:
+            gravity, source = -floor.normal * g, "floor"
+        else:
+            gravity, source = gravity_from_pitch(camera.pitch_or_level, g), "pitch"
+            log.warning("no floor plane found; gravity from --pitch %.1f deg", camera.pitch_or_level)
     if floor is not None:
-        gravity, source = -floor.normal * g, "floor"
         log.info("floor found %.2f m below the camera, tilted %.1f deg from the camera's down axis",
                  floor.offset, math.degrees(math.acos(np.clip(floor.normal @ -np.array([0, 1.0, 0]), -1, 1))))
-    else:
-        gravity, source = gravity_from_pitch(camera.pitch, g), "pitch"
-        log.warning("no floor plane found; gravity from --pitch %.1f deg", camera.pitch)
-    return SceneGeometry(verts, faces, gravity, floor, source, stride)
+    return SceneGeometry(verts, faces, gravity, floor, source, stride, z_fixed, tuple(notes))
 
 
 def write_ply(path: str | Path, geo: SceneGeometry) -> None:

@@ -36,7 +36,7 @@ import numpy as np
 from PIL import ExifTags, Image, ImageFile, ImageOps, UnidentifiedImageError
 
 from .camera import Intrinsics
-from .config import CameraSettings
+from .config import DEFAULT_FOV, CameraSettings
 from .errors import InputError
 
 try:  # littlecms is optional in Pillow builds; without it ICC profiles are ignored.
@@ -581,6 +581,6 @@ def photo_intrinsics(width: int, height: int, focal_35mm: float | None,
         f = focal_35mm * math.hypot(width, height) / FULL_FRAME_DIAGONAL_MM
         return Intrinsics.from_focal(width, height, f, source="exif")
     try:
-        return Intrinsics.from_fov(width, height, camera.fov, source="fov")
+        return Intrinsics.from_fov(width, height, DEFAULT_FOV if camera.fov is None else camera.fov, source="fov")
     except ValueError as exc:
         raise InputError(str(exc)) from None

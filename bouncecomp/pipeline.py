@@ -16,10 +16,11 @@ from typing import Callable, Optional
 import numpy as np
 
 from .camera import Intrinsics
-from .config import ShotConfig
+from .calibrate import Calibration, calibrate, down_from_angles
+from .config import CameraSettings, ShotConfig
 from .depth import DepthMap, get_backend, resolve_name
-from .errors import BackendUnavailable, ShotError
-from .geometry import SceneGeometry, scene_geometry
+from .errors import BackendUnavailable, InputError, ShotError
+from .geometry import SceneGeometry, Upright, scene_geometry
 from .image import Photo, load_photo, photo_intrinsics, working_copy
 from .physics import Launch, resolve_throw, simulate
 from .render.ball import BallCrop, ShadowCrop
@@ -28,7 +29,7 @@ from .trajectory import Trajectory, pixel_track
 
 log = logging.getLogger("bouncecomp")
 
-STAGES = ("load", "depth", "geometry", "physics", "resim", "render")
+STAGES = ("load", "calibrate", "depth", "geometry", "physics", "resim", "render")
 StageCallback = Callable[[str, float], None]
 
 
@@ -46,6 +47,8 @@ class Shot:
     depth_backend: str
     """The backend actually used (``auto`` resolved)."""
     geometry: SceneGeometry
+    camera: "CameraUsed"
+    """Pitch, roll and focal length the shot used, and where each came from."""
     launch: Launch
     simulated: Trajectory
     """Plain simulation on the estimated depth, at the physics rate."""
@@ -106,8 +109,11 @@ def _throw_in_working_pixels(cfg: ShotConfig, scale: float):
 
 
 def _resimulate(cfg: ShotConfig, rgb, Kw: Intrinsics, depth: DepthMap, geo: SceneGeometry, launch: Launch,
-                simulated: Trajectory):
+                simulated: Trajectory, camera: Optional["CameraUsed"] = None):
     """Equation 3, X' = G(I, S(H(I, Z0, X0), rho)), or the part of it ``cfg.resim`` asks for.
+
+    ``camera`` (the shot's) holds the rescaled floor upright as the first geometry did; without it
+    (the evaluation's samples) the floor is the depth's own.
 
     In ``full``, a correction by G that gains the ball energy is kept only up to
     where the gain starts, and the ball is simulated on from there; ``info`` says so.
@@ -141,8 +147,12 @@ def _resimulate(cfg: ShotConfig, rgb, Kw: Intrinsics, depth: DepthMap, geo: Scen
         info["depth_range_m"] = [round(z_min, 3), round(z_max, 3)]
         z1 = rs.rescale_depth(depth.z, z_min, z_max).astype(np.float32)
         try:
-            geo_c = scene_geometry(z1, depth.valid, Kw, cfg.geometry, cfg.camera, g=cfg.physics.gravity,
-                                   seed=cfg.seed)
+            # H's range is the scale now: the floor is held upright again, at the network's scale.
+            geo_c = scene_geometry(z1, depth.valid, Kw, cfg.geometry, camera.settings if camera else cfg.camera,
+                                   g=cfg.physics.gravity, seed=cfg.seed,
+                                   upright=camera.upright if camera else None, measured=False)
+            if geo_c.depth_z is not None:
+                z1 = geo_c.depth_z
             sim1, _ = simulate(geo_c, cfg.ball, cfg.surface, launch, cfg.physics)
             # The shot shows the corrected scene: occlusion and shadows use this depth too.
             geo1 = geo_c
@@ -182,6 +192,99 @@ def _resimulate(cfg: ShotConfig, rgb, Kw: Intrinsics, depth: DepthMap, geo: Scen
             return sim1, geo1, depth1, info
         corrected = rs.concat(corrected, tail)
     return corrected, geo1, depth1, info
+
+
+@dataclass(frozen=True)
+class CameraUsed:
+    """The camera a shot ran with: each value with where it came from (the user, EXIF, the lines, a default)."""
+
+    intrinsics: Intrinsics
+    """Of the full-size photo."""
+    settings: CameraSettings
+    """cfg.camera with pitch and roll filled in as used (what the depth backends and the geometry see)."""
+    upright: Optional[Upright]
+    """Gravity for the geometry from the user's angles or the lines; None: the depth's floor decides."""
+    sources: dict
+    """{"pitch": "user"|"lines"|"default", "roll": ..., "focal": "exif"|"focal-px"|"fov"|"lines"|"default"}."""
+    calibration: Optional[Calibration]
+    notes: list = field(default_factory=list)
+
+    def to_dict(self) -> dict:
+        out = {"pitch_deg": round(self.settings.pitch_or_level, 3),
+               "roll_deg": round(0.0 if self.settings.roll is None else self.settings.roll, 3),
+               "focal_px": round(self.intrinsics.fx, 3), "sources": dict(self.sources)}
+        if self.calibration is not None:
+            out["lines"] = self.calibration.to_dict()
+        return out
+
+
+def resolve_camera(work: np.ndarray, K: Intrinsics, cfg: ShotConfig) -> CameraUsed:
+    """Pitch, roll and focal length for the shot: the user's > EXIF (focal only) > the photo's lines
+    (when confident) > level and DEFAULT_FOV. ``work`` is the processed copy of the photo, ``K`` the
+    full-size intrinsics from EXIF or the flags."""
+    cam = cfg.camera
+    scale = work.shape[1] / K.width
+    focal_known = K.source != "fov" or cam.fov is not None
+    calib = None
+    if cam.calibrate and (cam.pitch is None or cam.roll is None or not focal_known):
+        calib = calibrate(work, K.fx * scale if focal_known else None, seed=cfg.seed)
+    notes, sources = [], {}
+    use = calib is not None and calib.usable
+    if calib is not None and not use:
+        notes.append(f"calibration: {calib.note or 'the lines are not confident'}; the camera is taken level "
+                     "unless --pitch/--roll say otherwise")
+    if not focal_known and use and calib.focal_px is not None:
+        K = Intrinsics.from_focal(K.width, K.height, calib.focal_px / scale, source="lines")
+        sources["focal"] = "lines"
+    else:
+        sources["focal"] = {"fov": "fov" if cam.fov is not None else "default"}.get(K.source, K.source)
+    angles = {}
+    for name in ("pitch", "roll"):
+        given = getattr(cam, name)
+        if given is not None:
+            angles[name], sources[name] = float(given), "user"
+        elif use:
+            angles[name], sources[name] = float(getattr(calib, name)), "lines"
+        else:
+            angles[name], sources[name] = 0.0, "default"
+    upright = None
+    if "user" in (sources["pitch"], sources["roll"]):  # the user's angles are taken as certain
+        upright = Upright(down_from_angles(angles["pitch"], angles["roll"]), 1.0, "user")
+    elif use:
+        upright = Upright(calib.down, calib.confidence, "lines")
+    if use:
+        notes.append(f"camera from the photo's lines: pitch {calib.pitch:.1f}, roll {calib.roll:.1f} deg, "
+                     f"confidence {calib.confidence:.2f}" + (f", focal {K.fx:.0f} px" if sources["focal"] == "lines"
+                                                             else ""))
+    settings = replace(cam, pitch=angles["pitch"], roll=angles["roll"])
+    return CameraUsed(K, settings, upright, sources, calib, notes)
+
+
+def _scale_height(cfg: ShotConfig) -> Optional[float]:
+    """The camera height the depth's metric scale is set by, or None for the network's own scale."""
+    return cfg.camera.height_or_default if cfg.geometry.scale == "camera-height" else None
+
+
+def _consistent(depth: DepthMap, geo: SceneGeometry) -> DepthMap:
+    """The depth map the geometry stage made consistent with its upright floor (occlusion and shadows
+    then use the scene the physics bounces in)."""
+    if geo.depth_z is None:
+        return depth
+    return replace(depth, z=geo.depth_z, source=f"{depth.source}, made consistent with the upright floor")
+
+
+def calibrate_photo(photo: str | Path | Photo, config: Optional[ShotConfig] = None
+                    ) -> tuple[Photo, np.ndarray, CameraUsed]:
+    """The calibration stage alone (``bouncecomp calibrate``): the photo, the processed copy the lines
+    were found on, and the camera a shot of it would use."""
+    cfg = config or ShotConfig()
+    if not isinstance(photo, Photo):
+        photo = load_photo(photo)
+    K = photo_intrinsics(photo.width, photo.height, photo.focal_35mm, cfg.camera)
+    work, _ = working_copy(photo.rgb, cfg.depth.max_side)
+    if not cfg.camera.calibrate:
+        raise InputError("calibrate with --no-calibrate reads nothing from the photo")
+    return photo, work, resolve_camera(work, K, cfg)
 
 
 def estimate_depth(photo: str | Path | Photo, config: Optional[ShotConfig] = None) -> tuple[Photo, DepthMap]:
@@ -225,16 +328,27 @@ def compose(photo: str | Path | Photo, config: Optional[ShotConfig] = None, *,
     done("load", t0)
 
     t0 = time.perf_counter()
+    camera = resolve_camera(work, K, cfg)
+    K, upright = camera.intrinsics, camera.upright
+    Kw = K if scale == 1.0 else K.scaled(work.shape[1], work.shape[0])
+    notes += camera.notes
+    done("calibrate", t0)
+
+    t0 = time.perf_counter()
     backend_name = resolve_name(cfg.depth.backend)
     if cfg.depth.backend == "auto":
         notes.append(f"depth backend auto -> {backend_name}")
-    depth = get_backend(replace(cfg.depth, backend=backend_name)).estimate(work, Kw, cfg.camera)
+    depth = get_backend(replace(cfg.depth, backend=backend_name)).estimate(work, Kw, camera.settings)
     done("depth", t0)
 
     t0 = time.perf_counter()
-    geo = scene_geometry(depth.z, depth.valid, Kw, cfg.geometry, cfg.camera, g=cfg.physics.gravity, seed=cfg.seed)
+    geo = scene_geometry(depth.z, depth.valid, Kw, cfg.geometry, camera.settings, g=cfg.physics.gravity,
+                         seed=cfg.seed, upright=upright, measured=backend_name == "file",
+                         camera_height=_scale_height(cfg))
+    depth = _consistent(depth, geo)
+    notes += list(geo.notes)
     if geo.gravity_source == "pitch":
-        notes.append(f"no floor found: gravity from --pitch {cfg.camera.pitch:g} deg")
+        notes.append(f"no floor found: gravity from --pitch {camera.settings.pitch_or_level:g} deg")
     done("geometry", t0)
 
     t0 = time.perf_counter()
@@ -246,7 +360,7 @@ def compose(photo: str | Path | Photo, config: Optional[ShotConfig] = None, *,
     t0 = time.perf_counter()
     final, resim_info = simulated, {"mode": "off"}
     if cfg.resim != "off":
-        final, geo, depth, resim_info = _resimulate(cfg, work, Kw, depth, geo, launch, simulated)
+        final, geo, depth, resim_info = _resimulate(cfg, work, Kw, depth, geo, launch, simulated, camera)
         notes.append(f"re-simulation {cfg.resim}: " + ", ".join(f"{k} {v}" for k, v in resim_info.items()
                                                                  if k != "mode"))
     done("resim", t0)
@@ -254,7 +368,7 @@ def compose(photo: str | Path | Photo, config: Optional[ShotConfig] = None, *,
     fps = cfg.export.fps
     frames = final.resample(fps, cfg.physics.duration)
     sim_frames = simulated.resample(fps, cfg.physics.duration)
-    shot = Shot(cfg, photo, K, depth, Kw, backend_name, geo, launch, simulated, final, frames, sim_frames,
+    shot = Shot(cfg, photo, K, depth, Kw, backend_name, geo, camera, launch, simulated, final, frames, sim_frames,
                 resim=resim_info, timings=timings, notes=notes)
     if render:
         t0 = time.perf_counter()

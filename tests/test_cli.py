@@ -196,7 +196,8 @@ def test_file_backend_on_real_nyu_lands_on_the_floor(tmp_path):
              "--no-video", "--no-frames")
     assert r.exit_code == 0, r.output
     traj = json.loads((out / "rgb_00000" / "trajectory.json").read_text())
-    assert traj["gravity_source"] == "floor"
+    # Kinect depth is a measurement: its floor is kept, its normal held to the lines' gravity when they agree.
+    assert traj["gravity_source"] in ("floor", "lines") and traj["floor"] is not None
     n, d = np.array(traj["floor"]["normal"]), traj["floor"]["offset"]
     assert 0.5 < d < 2.5  # a plausible camera height above the basement floor
     radius = traj["ball"]["radius"]

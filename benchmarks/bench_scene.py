@@ -1,0 +1,197 @@
+"""The scene on photos with known depth: floors, floor normals, camera height, depth error, and throws.
+
+    .venv/bin/python benchmarks/bench_scene.py [--nyu ../shared/data/real-nyu] [--procrooms 30] [--boxes 20]
+                                               [--out bench_scene.json]
+
+Three sets, each with its true depth and its true focal length given (as EXIF would):
+- the real NYU Depth V2 frames (Kinect depth; the true floor is the plane fitted to it),
+- ProcRooms product test views (0-35 deg pitch, 45-75 deg lenses; rooms the networks never saw),
+- box rooms from ``evaluate/boxrooms.py``, a ray caster written for this (plain boxes, its own
+  textures, light and camera heights; 10-28 deg pitch, roll within 6 deg, 60 deg lens).
+
+Per set and method: floors found, floor-normal error against the true up (median, 90th percentile,
+degrees; gravity's direction where no floor was found), camera-height error (median, metres), depth
+AbsRel and delta1 unscaled and median-scaled, and the median L2 3D (x1e-4 m^2, 30 states at 20 Hz) of
+two fixed throws (0.6 and 2.5 m/s) simulated on the estimated scene against the same launch on the
+true depth. Methods: ``learned, before`` is the shot without the photo's lines (--no-calibrate, the
+behaviour before the lines), ``learned`` the default now (network scale), ``learned, camera-height``
+the camera-height rule (1.5 m), each with --resim off, ``learned, full`` the default with the full
+re-simulation, and ``prior`` the box layout (with the lines' pitch and roll).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import math
+import sys
+import tempfile
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(REPO))
+
+SPEEDS = (0.6, 2.5)
+METHODS = {
+    "learned, before": dict(backend="learned", calibrate=False, resim="off"),
+    "learned": dict(backend="learned", resim="off"),
+    "learned, camera-height": dict(backend="learned", resim="off", scale="camera-height"),
+    "learned, full": dict(backend="learned", resim="full"),
+    "prior": dict(backend="prior", resim="off"),
+}
+
+
+def angle(a, b) -> float:
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    return math.degrees(math.acos(float(np.clip(a @ b / np.linalg.norm(a) / np.linalg.norm(b), -1, 1))))
+
+
+def nyu_views(folder):
+    from bouncecomp.camera import unproject_depth
+    from bouncecomp.evaluate.depth_eval import nyu_frames
+    from bouncecomp.geometry import find_floor
+
+    for name, rgb, gt, K in nyu_frames(folder):
+        pts = unproject_depth(gt.astype(np.float32), K)[gt > 0]
+        floor = find_floor(pts, np.array([0.0, math.cos(0.25), math.sin(0.25)]), seed=0)
+        yield name, rgb, gt.astype(np.float32), K, -floor.normal, floor.offset
+
+
+def procrooms_views(n, seed):
+    from bouncecomp.camera import Intrinsics
+    from bouncecomp.synth import dataset, load_samples
+
+    with tempfile.TemporaryDirectory() as tmp:
+        dataset.generate(Path(tmp) / "set", n=n, config="product", seed=seed, workers=2, shard_size=max(1, n // 2))
+        s = load_samples(Path(tmp) / "set", fields=["rgb", "depth", "intrinsics", "cam_to_room", "camera_height"])
+    for i in range(len(s["rgb"])):
+        rgb, fx = s["rgb"][i], s["intrinsics"][i]
+        H, W = rgb.shape[:2]
+        K = Intrinsics(float(fx[0]), float(fx[1]), float(fx[2]), float(fx[3]), W, H, "procrooms")
+        down = s["cam_to_room"][i][:3, :3].T @ np.array([0.0, -1.0, 0.0])
+        yield f"procrooms{i}", rgb, s["depth"][i].astype(np.float32), K, down, float(s["camera_height"][i])
+
+
+def box_views(n, seed):
+    from bouncecomp.evaluate.boxrooms import render_box_room
+
+    for i in range(n):
+        v = render_box_room(seed + i)
+        yield f"box{seed + i}", v.rgb, v.depth, v.intrinsics, v.down, v.camera_height
+
+
+def run_view(tmp: Path, name, rgb, gt, K, down, height) -> dict:
+    import cv2
+
+    from bouncecomp.config import CameraSettings, DepthSettings, GeometrySettings, ShotConfig, Throw
+    from bouncecomp.errors import BouncecompError
+    from bouncecomp.evaluate import trajectory_metrics as tm
+    from bouncecomp.evaluate.metrics import depth_metrics
+    from bouncecomp.pipeline import compose
+
+    photo, depth_file = tmp / f"{name}.png", tmp / f"{name}.npy"
+    cv2.imwrite(str(photo), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
+    np.save(depth_file, gt)
+    base = ShotConfig(camera=CameraSettings(focal_px=K.fx))
+    base = replace(base, export=replace(base.export, fps=20.0))  # the networks' 20 Hz states
+    refs = []
+    for speed in SPEEDS:
+        ref_cfg = replace(base, camera=replace(base.camera, calibrate=False), resim="off",
+                          depth=DepthSettings(backend="file", path=str(depth_file)), throw=Throw(speed=speed))
+        try:
+            ref = compose(photo, ref_cfg, render=False)
+        except BouncecompError:
+            continue
+        v = ref.launch.velocity
+        throw = Throw(start_point=tuple(ref.launch.position), direction=tuple(v / max(np.linalg.norm(v), 1e-9)),
+                      speed=float(np.linalg.norm(v)))
+        refs.append((throw, ref.frames.position[:30]))
+    out = {"name": name}
+    for method, m in METHODS.items():
+        cam = replace(base.camera, calibrate=m.get("calibrate", True))
+        geo_s = GeometrySettings(scale=m.get("scale", "network"))
+        row = {"l2_3d": []}
+        for throw, gt_x in refs:
+            cfg = replace(base, camera=cam, geometry=geo_s, depth=DepthSettings(backend=m["backend"]),
+                          throw=throw, resim=m["resim"])
+            try:
+                shot = compose(photo, cfg, render=False)
+            except BouncecompError as exc:
+                row.setdefault("errors", []).append(str(exc))
+                continue
+            row["l2_3d"].append(float(tm.l2_3d(shot.frames.position[:30], gt_x)) * tm.SCALE["l2_3d"])
+            if "floor_found" not in row:
+                geo = shot.geometry
+                row["floor_found"] = geo.floor is not None
+                row["normal_err"] = angle(geo.floor.normal if geo.floor is not None else -geo.gravity, -down)
+                row["height_err"] = abs(geo.floor.offset - height) if geo.floor is not None else None
+                z = shot.depth.z
+                mm, ms = depth_metrics(z, gt), depth_metrics(z, gt, median_scale=True)
+                row.update(absrel=mm["absrel"], delta1=mm["delta1"], absrel_s=ms["absrel"], delta1_s=ms["delta1"])
+        out[method] = row
+    return out
+
+
+def summarise(rows: list[dict]) -> dict:
+    out = {}
+    for method in METHODS:
+        r = [row[method] for row in rows if "floor_found" in row[method]]
+        if not r:
+            continue
+        ne = np.array([x["normal_err"] for x in r])
+        he = [x["height_err"] for x in r if x["height_err"] is not None]
+        l2 = [v for x in r for v in x["l2_3d"]]
+        out[method] = {
+            "views": len(r), "floors": int(sum(x["floor_found"] for x in r)),
+            "normal_med": float(np.median(ne)), "normal_p90": float(np.percentile(ne, 90)),
+            "height_med": float(np.median(he)) if he else None,
+            "absrel": float(np.mean([x["absrel"] for x in r])), "delta1": float(np.mean([x["delta1"] for x in r])),
+            "absrel_s": float(np.mean([x["absrel_s"] for x in r])),
+            "delta1_s": float(np.mean([x["delta1_s"] for x in r])),
+            "l2_med": float(np.median(l2)) if l2 else None, "throws": len(l2)}
+    return out
+
+
+def markdown(name: str, s: dict) -> str:
+    lines = [f"**{name}**", "",
+             "| method | floors | normal err med / p90 (deg) | height err med (m) | AbsRel / delta1 | "
+             "median-scaled AbsRel / delta1 | L2 3D median (x1e-4 m^2) |",
+             "| --- | --- | --- | --- | --- | --- | --- |"]
+    for m, v in s.items():
+        h = "-" if v["height_med"] is None else f"{v['height_med']:.2f}"
+        lines.append(f"| {m} | {v['floors']} of {v['views']} | {v['normal_med']:.1f} / {v['normal_p90']:.1f} | {h} | "
+                     f"{v['absrel']:.3f} / {v['delta1']:.3f} | {v['absrel_s']:.3f} / {v['delta1_s']:.3f} | "
+                     f"{v['l2_med']:.0f} ({v['throws']} throws) |")
+    return "\n".join(lines) + "\n"
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--nyu", default=str(REPO.parent / "shared" / "data" / "real-nyu"))
+    ap.add_argument("--procrooms", type=int, default=30)
+    ap.add_argument("--boxes", type=int, default=20)
+    ap.add_argument("--seed", type=int, default=7)
+    ap.add_argument("--out", default=None, help="write every per-view row and the summary as JSON here")
+    args = ap.parse_args()
+    logging.disable(logging.WARNING)
+    sets = {"NYU (real)": lambda: nyu_views(args.nyu),
+            "ProcRooms product test views": lambda: procrooms_views(args.procrooms, args.seed),
+            "box rooms (other renderer)": lambda: box_views(args.boxes, 5000 + args.seed)}
+    result = {}
+    t0 = time.perf_counter()
+    with tempfile.TemporaryDirectory() as tmp:
+        for name, views in sets.items():
+            rows = [run_view(Path(tmp), *v) for v in views()]
+            result[name] = {"rows": rows, "summary": summarise(rows)}
+            print(markdown(name, result[name]["summary"]), flush=True)
+    print(f"({time.perf_counter() - t0:.0f} s)")
+    if args.out:
+        Path(args.out).write_text(json.dumps(result, indent=1) + "\n")
+
+
+if __name__ == "__main__":
+    main()

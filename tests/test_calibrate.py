@@ -1,0 +1,180 @@
+"""The camera from the photo's lines, and the floor held upright with it.
+
+Box rooms from the benchmark's own ray caster have known pitch, roll, focal length and depth.
+"""
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from bouncecomp.calibrate import angles_from_down, calibrate, down_from_angles
+from bouncecomp.camera import Intrinsics
+from bouncecomp.config import CameraSettings, GeometrySettings, ShotConfig
+from bouncecomp.evaluate.boxrooms import render_box_room
+from bouncecomp.geometry import Upright, scene_geometry
+
+
+def _angle(a, b) -> float:
+    return math.degrees(math.acos(float(np.clip(np.dot(a, b) / np.linalg.norm(a) / np.linalg.norm(b), -1, 1))))
+
+
+def test_angles_and_down_are_inverse_and_follow_the_stated_convention():
+    for pitch, roll in ((0, 0), (20, -7), (35, 10), (-10, 4)):
+        assert np.allclose(angles_from_down(down_from_angles(pitch, roll)), (pitch, roll))
+    # Looking down, gravity leans forward (+z); with the horizon rising to the right, it leans right (+x).
+    assert down_from_angles(20, 0)[2] > 0 and down_from_angles(0, 5)[0] > 0
+
+
+@pytest.mark.parametrize("seed,pitch,roll,fov", [(11, 12.0, 4.0, 60.0), (12, 27.0, -6.0, 50.0), (13, 20.0, 0.0, 72.0)])
+def test_box_rooms_give_back_their_pitch_roll_and_focal_length(seed, pitch, roll, fov):
+    v = render_box_room(seed, fov_deg=fov, pitch=pitch, roll=roll)
+    assert _angle(v.down, down_from_angles(pitch, roll)) < 1e-6  # the renderer's own convention agrees
+    known = calibrate(v.rgb, v.intrinsics.fx)
+    assert known.usable
+    assert abs(known.pitch - pitch) < 1.0 and abs(known.roll - roll) < 1.0
+    free = calibrate(v.rgb)
+    assert free.usable and free.focal_px is not None
+    assert abs(free.focal_px / v.intrinsics.fx - 1) < 0.05
+    assert abs(free.pitch - pitch) < 1.0 and abs(free.roll - roll) < 1.0
+
+
+def test_calibration_is_identical_run_to_run_for_a_seed():
+    v = render_box_room(21)
+    a, b = calibrate(v.rgb, seed=3), calibrate(v.rgb, seed=3)
+    assert (a.pitch, a.roll, a.focal_px, a.confidence) == (b.pitch, b.roll, b.focal_px, b.confidence)
+    assert np.array_equal(a.labels, b.labels)
+
+
+@pytest.mark.parametrize("kind", ["flat", "noise", "gradient"])
+def test_a_photo_without_lines_gets_no_confidence_and_a_level_camera(kind):
+    rng = np.random.default_rng(0)
+    rgb = {"flat": np.full((240, 320, 3), 128, np.uint8),
+           "noise": rng.integers(0, 256, (240, 320, 3)).astype(np.uint8),
+           "gradient": np.repeat(np.linspace(40, 220, 240)[:, None, None], 320, 1).repeat(3, 2).astype(np.uint8)}[kind]
+    c = calibrate(rgb)
+    assert not c.usable and c.confidence < 0.5 and c.note
+    assert (c.pitch, c.roll, c.focal_px) == (0.0, 0.0, None)
+
+
+def _tilted_estimate(v, factor=0.35):
+    """The box room's true depth with its far range squeezed the way the network squeezes a floor
+    (z' = z^(1 - factor) scaled to keep the median): the floor comes out tilted."""
+    z = v.depth.astype(np.float64)
+    med = np.median(z)
+    return (med * (z / med) ** (1 - factor)).astype(np.float32)
+
+
+def test_a_level_floor_whose_estimate_tilts_is_made_upright():
+    v = render_box_room(31, pitch=18.0, roll=3.0)
+    K = v.intrinsics
+    z = _tilted_estimate(v)
+    valid = np.ones(z.shape, bool)
+    before = scene_geometry(z, valid, K, GeometrySettings(), CameraSettings())
+    assert before.floor is None or _angle(before.floor.normal, -v.down) > 5  # the squeeze tilts the floor
+    c = calibrate(v.rgb, K.fx)
+    geo = scene_geometry(z, valid, K, GeometrySettings(), CameraSettings(),
+                         upright=Upright(c.down, c.confidence), measured=False)
+    assert geo.gravity_source == "lines" and geo.floor is not None
+    assert _angle(geo.floor.normal, -v.down) < 1.0
+    assert _angle(-geo.gravity, -v.down) < 1.0
+    assert geo.depth_z is not None
+    # The pixels that see the floor now lie on one plane normal to gravity...
+    from bouncecomp.camera import unproject_depth
+    P = unproject_depth(geo.depth_z, K)[v.floor_mask]
+    heights = P @ (-geo.floor.normal)
+    assert np.percentile(np.abs(heights - geo.floor.offset), 90) < 0.02 * geo.floor.offset + 0.01
+    # ...and the camera-height rule puts the camera where it is asked to be.
+    geo_h = scene_geometry(z, valid, K, GeometrySettings(), CameraSettings(),
+                           upright=Upright(c.down, c.confidence), measured=False, camera_height=v.camera_height)
+    assert abs(geo_h.floor.offset - v.camera_height) < 1e-6
+    truth = v.depth[v.floor_mask]
+    assert np.median(np.abs(geo_h.depth_z[v.floor_mask] / truth - 1)) < 0.03
+
+
+def test_a_measured_depth_keeps_its_own_floor_and_its_depth():
+    v = render_box_room(32, pitch=15.0, roll=-4.0)
+    c = calibrate(v.rgb, v.intrinsics.fx)
+    geo = scene_geometry(v.depth, np.ones(v.depth.shape, bool), v.intrinsics, GeometrySettings(), CameraSettings(),
+                         upright=Upright(c.down, c.confidence), measured=True)
+    assert geo.depth_z is None and geo.gravity_source == "floor"
+    assert _angle(geo.floor.normal, -v.down) < 0.5 and abs(geo.floor.offset - v.camera_height) < 0.02
+
+
+def test_low_confidence_lines_leave_the_floor_to_the_depth():
+    v = render_box_room(33)
+    z = _tilted_estimate(v, 0.1)
+    valid = np.ones(z.shape, bool)
+    plain = scene_geometry(z, valid, v.intrinsics, GeometrySettings(), CameraSettings())
+    weak = scene_geometry(z, valid, v.intrinsics, GeometrySettings(), CameraSettings(),
+                          upright=Upright(down_from_angles(40, 20), 0.2), measured=False)
+    assert weak.gravity_source == plain.gravity_source and np.array_equal(weak.gravity, plain.gravity)
+    assert weak.depth_z is None
+
+
+# -- through the pipeline and the CLI ---------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def box_photo(tmp_path_factory):
+    import cv2
+
+    v = render_box_room(41, pitch=16.0, roll=5.0, fov_deg=60.0)
+    folder = tmp_path_factory.mktemp("box")
+    cv2.imwrite(str(folder / "box.png"), cv2.cvtColor(v.rgb, cv2.COLOR_RGB2BGR))
+    np.save(folder / "box_depth.npy", v.depth)
+    return folder, v
+
+
+def test_the_shot_uses_the_lines_and_says_where_each_value_came_from(box_photo):
+    from bouncecomp.pipeline import resolve_camera
+
+    folder, v = box_photo
+    K = Intrinsics.from_fov(v.intrinsics.width, v.intrinsics.height, 60.0)
+    cam = resolve_camera(v.rgb, K, ShotConfig())
+    assert cam.sources == {"pitch": "lines", "roll": "lines", "focal": "lines"}
+    assert abs(cam.settings.pitch - 16.0) < 1 and abs(cam.settings.roll - 5.0) < 1
+    assert abs(cam.intrinsics.fx / v.intrinsics.fx - 1) < 0.05
+    assert cam.upright is not None and cam.upright.source == "lines"
+    # The user's values win, each on its own.
+    cam = resolve_camera(v.rgb, K, ShotConfig(camera=CameraSettings(pitch=30.0, fov=60.0)))
+    assert cam.sources == {"pitch": "user", "roll": "lines", "focal": "fov"}
+    assert cam.settings.pitch == 30.0 and cam.intrinsics.fx == K.fx
+    assert cam.upright.source == "user" and cam.upright.confidence == 1.0
+    cam = resolve_camera(v.rgb, K, ShotConfig(camera=CameraSettings(calibrate=False)))
+    assert cam.calibration is None and cam.upright is None
+    assert cam.sources == {"pitch": "default", "roll": "default", "focal": "default"}
+
+
+def test_cli_calibrate_prints_the_camera_and_writes_the_overlay(box_photo, tmp_path):
+    from typer.testing import CliRunner
+
+    from bouncecomp.cli import app
+
+    folder, v = box_photo
+    r = CliRunner().invoke(app, ["calibrate", str(folder / "box.png"), "--out", str(tmp_path), "--json"])
+    assert r.exit_code == 0, r.output
+    d = json.loads(r.output[r.output.index("{"):])
+    assert abs(d["pitch_deg"] - 16.0) < 1 and abs(d["roll_deg"] - 5.0) < 1 and d["sources"]["focal"] == "lines"
+    assert (tmp_path / "box_calibration.png").is_file() and (tmp_path / "box_calibration.json").is_file()
+    r = CliRunner().invoke(app, ["calibrate", str(folder / "missing.png"), "--out", str(tmp_path / "x")])
+    assert r.exit_code == 2 and "missing.png" in r.output and not (tmp_path / "x").exists()
+
+
+def test_cli_shot_records_the_camera_in_trajectory_json(box_photo, tmp_path):
+    from typer.testing import CliRunner
+
+    from bouncecomp.cli import app
+
+    folder, v = box_photo
+    r = CliRunner().invoke(app, [str(folder / "box.png"), "--depth-backend", "prior", "--resim", "off",
+                                 "--roll", "2.5", "--duration", "0.5", "--no-video", "--no-frames", "--no-gif",
+                                 "--no-strobe", "--out", str(tmp_path)])
+    assert r.exit_code == 0, r.output
+    traj = json.loads((tmp_path / "box" / "trajectory.json").read_text())
+    cam = traj["camera"]
+    assert cam["sources"] == {"pitch": "lines", "roll": "user", "focal": "lines"}
+    assert cam["roll_deg"] == 2.5 and abs(cam["pitch_deg"] - 16.0) < 1
+    assert cam["lines"]["confidence"] >= 0.5
+    assert traj["gravity_source"] == "user"
