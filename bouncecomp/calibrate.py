@@ -47,7 +47,7 @@ MIN_SEGMENT_FRACTION = 0.03
 """Segments shorter than this fraction of the analysed image's diagonal are ignored."""
 INLIER_SINE = math.sin(math.radians(1.5))
 """A segment agrees with a direction when that direction is within 1.5 degrees of its interpretation plane."""
-FOV_GRID_DEG = tuple(range(36, 112, 6))
+FOV_GRID_DEG = tuple(range(36, 112, 12))
 """Horizontal fields of view tried when the focal length is unknown."""
 MAX_VERTICAL_TILT_DEG = 60.0
 """The room's vertical must lie within this angle of the image's vertical axis (the camera is not pointed at the floor)."""
@@ -293,7 +293,7 @@ def calibrate(rgb: np.ndarray, focal_px: Optional[float] = None, *, seed: int = 
     notes = []
     if fit_focal:
         fov = math.degrees(2 * math.atan(0.5 * W / f))
-        if focal_sigma <= FOCAL_MAX_REL_SIGMA and FOV_GRID_DEG[0] - 6 <= fov <= FOV_GRID_DEG[-1] + 6:
+        if focal_sigma <= FOCAL_MAX_REL_SIGMA and FOV_GRID_DEG[0] - 6 <= fov <= FOV_GRID_DEG[-1] + 12:
             focal = float(f)
         else:
             notes.append(f"the lines do not pin down the focal length (relative error {focal_sigma:.2f})")

@@ -270,8 +270,9 @@ class GeometrySettings:
     max_depth: float = 30.0
     """Depth beyond this (metres) is treated as no surface."""
     scale: str = "network"
-    """Metric scale of an estimated depth once its floor is upright: "network" (the estimate's own) or
-    "camera-height" (the camera camera_height above the floor; giving --camera-height asks for it)."""
+    """Metric scale of an estimated depth once its floor is upright: "network" (the estimate's own),
+    "camera-height" (the camera camera_height above the floor; giving --camera-height asks for it) or
+    "blend" (the geometric mean of those two camera heights)."""
 
 
 @dataclass(frozen=True)

@@ -222,7 +222,7 @@ def _ransac_threshold(z: np.ndarray) -> float:
 
 
 def upright_floor(z: np.ndarray, valid: np.ndarray, K: Intrinsics, upright: Upright, *, measured: bool,
-                  seed: int = 0, camera_height: Optional[float] = None
+                  seed: int = 0, scale: str = "network", camera_height: float = 1.5
                   ) -> tuple[Optional[Plane], Optional[np.ndarray], str, list[str]]:
     """The floor with its normal held to gravity from the lines, and the depth made consistent with it.
 
@@ -241,19 +241,27 @@ def upright_floor(z: np.ndarray, valid: np.ndarray, K: Intrinsics, upright: Upri
        on a plane normal to gravity: a tilted floor is a depth range squeezed or stretched with
        distance, and a remap of depth alone keeps everything standing on the floor standing where it
        stood (an object's feet and the floor beside them have the same depth, so they move together).
-       A then sets the metric scale: the network's own (the floor pixels keep their geometric-mean
-       depth) or, with ``camera_height``, the camera that high above the floor. Pixels on the floor
+       A then sets the metric scale (``scale``): "network", the network's own (the floor pixels keep
+       their geometric-mean depth); "camera-height", the camera ``camera_height`` above the floor;
+       "blend", the geometric mean of those two heights. Pixels on the floor
        plane then get its exact depth (ray-plane intersection).
     """
     notes: list[str] = []
     down = np.asarray(upright.down, dtype=np.float64)
     down = down / np.linalg.norm(down)
-    P = unproject_depth(z.astype(np.float64), K)
-    ray_down = (P @ down) / np.maximum(z, 1e-9)  # down . (x/z, y/z, 1): > 0 below the horizon
+    # Per pixel its ray (x/z, y/z, 1); a point is its depth times its ray, so every plane test is a
+    # depth times a dot product (no (H, W, 3) points at full size).
+    u = (np.arange(K.width) - K.cx) / K.fx
+    v = (np.arange(K.height) - K.cy) / K.fy
+
+    def ray_dot(n):
+        return (n[0] * u[None, :] + n[1] * v[:, None] + n[2]).astype(np.float32)
+
+    ray_down = ray_dot(down)  # > 0 below the horizon
     below = valid & (z > 0) & np.isfinite(z) & (ray_down > math.sin(math.radians(4.0)))
     step = max(1, int(math.sqrt(z.size / 20000)))
     sample = below[::step, ::step]
-    pts = P[::step, ::step][sample]
+    pts = unproject_depth(z.astype(np.float64), K)[::step, ::step][sample]
     # The usual window first, so that a steep plane lower in the frame (a wall's foot) does not win
     # over a floor the depth only tilts a little; the wide window only when that finds nothing.
     found = find_floor(pts, down, seed=seed) or find_floor(pts, down, seed=seed, max_tilt_deg=UPRIGHT_SEARCH_DEG)
@@ -262,7 +270,7 @@ def upright_floor(z: np.ndarray, valid: np.ndarray, K: Intrinsics, upright: Upri
         return None, None, upright.source, notes
     tilt = math.degrees(math.acos(float(np.clip(-found.normal @ down, -1, 1))))
     thr = _ransac_threshold(z[below])
-    on = below & (np.abs(P @ found.normal + found.offset) < 2 * thr)
+    on = below & (np.abs(z * ray_dot(found.normal) + found.offset) < 2 * thr)
     depth_conf = MEASURED_FLOOR_CONFIDENCE if measured else ESTIMATED_FLOOR_CONFIDENCE
     who = {"lines": "the photo's lines", "user": "--pitch/--roll"}.get(upright.source, upright.source)
     if depth_conf > upright.confidence:
@@ -275,11 +283,13 @@ def upright_floor(z: np.ndarray, valid: np.ndarray, K: Intrinsics, upright: Upri
                      f"confident ({upright.confidence:.2f} against {depth_conf:.1f}) and hold the floor upright")
     n = -down
     if measured:  # a measured map is kept; the floor's height is its pixels' median along gravity
-        h = float(np.median(P[on] @ down))
+        h = float(np.median((z * ray_down)[on]))
         return Plane(n, h, found.inlier_fraction), None, upright.source, notes
 
     # log w = c + b log z on the floor's pixels, w = 1 / (down . ray): a floor 1 m down has depth w.
     logw, logz = -np.log(ray_down[on]), np.log(z[on])
+    if len(logz) > 20000:  # a regular subsample: the fit needs thousands of points, not a million
+        logw, logz = logw[:: len(logz) // 20000], logz[:: len(logz) // 20000]
     keep = np.ones(len(logz), bool)
     for _ in range(3):
         b, c = np.polyfit(logz[keep], logw[keep], 1)
@@ -288,18 +298,19 @@ def upright_floor(z: np.ndarray, valid: np.ndarray, K: Intrinsics, upright: Upri
         keep = np.abs(r) < 3.0 * 1.4826 * mad
     b = float(np.clip(b, *REMAP_EXPONENT))
     c = float(np.median(logw[keep] - b * logz[keep]))
-    if camera_height is None:  # the network's scale: the floor keeps its geometric-mean depth
-        log_h = float(np.mean(logz[keep]) - c - b * np.mean(logz[keep]))
-        h = math.exp(log_h)
-    else:
-        h = float(camera_height)
+    # The network's scale: the floor keeps its geometric-mean depth.
+    log_h = float(np.mean(logz[keep]) - c - b * np.mean(logz[keep]))
+    if scale == "camera-height":
+        log_h = math.log(camera_height)
+    elif scale == "blend":  # the geometric mean of the two, as equally uncertain guesses
+        log_h = 0.5 * (log_h + math.log(camera_height))
+    h = math.exp(log_h)
     # The power law is only known over the floor's depths; outside them the ratio z'/z is held at its
     # value at the nearest end (a far wall keeps the far floor's correction instead of running off).
-    lo, hi = np.percentile(z[on][keep], [2, 98])
+    lo, hi = np.exp(np.percentile(logz[keep], [2, 98]))
     zc = np.clip(z.astype(np.float64), lo, hi)
     z1 = h * np.exp(c) * np.power(zc, b) * (z / zc)
-    P1 = P * (z1 / np.maximum(z, 1e-9))[..., None]
-    floor_px = below & (np.abs(P1 @ down - h) < np.maximum(0.02, 0.015 * z1))
+    floor_px = below & (np.abs(z1 * ray_down - h) < np.maximum(0.02, 0.015 * z1))
     z_plane = np.where(below, h / np.maximum(ray_down, 1e-9), np.inf)
     z1, standing = _stand_on_floor(z.astype(np.float64), z1, floor_px, z_plane)
     notes.append(f"depth made consistent with the upright floor {h:.2f} m below the camera: "
@@ -342,7 +353,7 @@ def _stand_on_floor(z: np.ndarray, z_remap: np.ndarray, floor_px: np.ndarray, z_
 def scene_geometry(z: np.ndarray, valid: np.ndarray, K: Intrinsics, settings: GeometrySettings,
                    camera: CameraSettings, *, g: float = 9.81, seed: int = 0,
                    upright: Optional[Upright] = None, measured: bool = True,
-                   camera_height: Optional[float] = None) -> SceneGeometry:
+                   scale: str = "network", camera_height: float = 1.5) -> SceneGeometry:
     """Depth (H, W) metres and its intrinsics -> mesh, floor and gravity.
 
     With ``upright`` (gravity from the photo's lines) confident enough, the floor is held to it and
@@ -354,7 +365,7 @@ def scene_geometry(z: np.ndarray, valid: np.ndarray, K: Intrinsics, settings: Ge
     lines = upright is not None and upright.confidence >= USABLE_UPRIGHT
     if lines:
         floor, z_fixed, source, notes = upright_floor(z, valid, K, upright, measured=measured, seed=seed,
-                                                      camera_height=camera_height)
+                                                      scale=scale, camera_height=camera_height)
         if z_fixed is not None:
             z_mesh = z_fixed
     verts, faces, stride = grid_mesh(z_mesh, valid, K, settings)

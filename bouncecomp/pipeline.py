@@ -260,11 +260,6 @@ def resolve_camera(work: np.ndarray, K: Intrinsics, cfg: ShotConfig) -> CameraUs
     return CameraUsed(K, settings, upright, sources, calib, notes)
 
 
-def _scale_height(cfg: ShotConfig) -> Optional[float]:
-    """The camera height the depth's metric scale is set by, or None for the network's own scale."""
-    return cfg.camera.height_or_default if cfg.geometry.scale == "camera-height" else None
-
-
 def _consistent(depth: DepthMap, geo: SceneGeometry) -> DepthMap:
     """The depth map the geometry stage made consistent with its upright floor (occlusion and shadows
     then use the scene the physics bounces in)."""
@@ -344,7 +339,7 @@ def compose(photo: str | Path | Photo, config: Optional[ShotConfig] = None, *,
     t0 = time.perf_counter()
     geo = scene_geometry(depth.z, depth.valid, Kw, cfg.geometry, camera.settings, g=cfg.physics.gravity,
                          seed=cfg.seed, upright=upright, measured=backend_name == "file",
-                         camera_height=_scale_height(cfg))
+                         scale=cfg.geometry.scale, camera_height=cfg.camera.height_or_default)
     depth = _consistent(depth, geo)
     notes += list(geo.notes)
     if geo.gravity_source == "pitch":

@@ -88,7 +88,8 @@ def test_a_level_floor_whose_estimate_tilts_is_made_upright():
     assert np.percentile(np.abs(heights - geo.floor.offset), 90) < 0.02 * geo.floor.offset + 0.01
     # ...and the camera-height rule puts the camera where it is asked to be.
     geo_h = scene_geometry(z, valid, K, GeometrySettings(), CameraSettings(),
-                           upright=Upright(c.down, c.confidence), measured=False, camera_height=v.camera_height)
+                           upright=Upright(c.down, c.confidence), measured=False, scale="camera-height",
+                           camera_height=v.camera_height)
     assert abs(geo_h.floor.offset - v.camera_height) < 1e-6
     truth = v.depth[v.floor_mask]
     assert np.median(np.abs(geo_h.depth_z[v.floor_mask] / truth - 1)) < 0.03
