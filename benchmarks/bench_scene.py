@@ -14,9 +14,10 @@ degrees; gravity's direction where no floor was found), camera-height error (med
 AbsRel and delta1 unscaled and median-scaled, and the median L2 3D (x1e-4 m^2, 30 states at 20 Hz) of
 two fixed throws (0.6 and 2.5 m/s) simulated on the estimated scene against the same launch on the
 true depth. Methods: ``learned, before`` is the shot without the photo's lines (--no-calibrate, the
-behaviour before the lines), ``learned`` the default now (network scale), ``learned, camera-height``
-the camera-height rule (1.5 m), each with --resim off, ``learned, full`` the default with the full
-re-simulation, and ``prior`` the box layout (with the lines' pitch and roll).
+behaviour before the lines); ``learned`` the default now (the lines, scale blend); ``learned, network
+scale`` and ``learned, camera-height`` the other scale rules (1.5 m), each with --resim off;
+``learned, full`` the default with the full re-simulation (and with the network's scale); ``prior``
+the box layout (with the lines' pitch and roll).
 """
 from __future__ import annotations
 
@@ -39,8 +40,10 @@ SPEEDS = (0.6, 2.5)
 METHODS = {
     "learned, before": dict(backend="learned", calibrate=False, resim="off"),
     "learned": dict(backend="learned", resim="off"),
+    "learned, network scale": dict(backend="learned", resim="off", scale="network"),
     "learned, camera-height": dict(backend="learned", resim="off", scale="camera-height"),
     "learned, full": dict(backend="learned", resim="full"),
+    "learned, full, network scale": dict(backend="learned", resim="full", scale="network"),
     "prior": dict(backend="prior", resim="off"),
 }
 
@@ -113,7 +116,7 @@ def run_view(tmp: Path, name, rgb, gt, K, down, height) -> dict:
     out = {"name": name}
     for method, m in METHODS.items():
         cam = replace(base.camera, calibrate=m.get("calibrate", True))
-        geo_s = GeometrySettings(scale=m.get("scale", "network"))
+        geo_s = GeometrySettings(**({"scale": m["scale"]} if "scale" in m else {}))
         row = {"l2_3d": []}
         for throw, gt_x in refs:
             cfg = replace(base, camera=cam, geometry=geo_s, depth=DepthSettings(backend=m["backend"]),
@@ -175,12 +178,18 @@ def main() -> None:
     ap.add_argument("--procrooms", type=int, default=30)
     ap.add_argument("--boxes", type=int, default=20)
     ap.add_argument("--seed", type=int, default=7)
+    ap.add_argument("--methods", default=None, help="semicolon-separated subset of the methods (default: all)")
+    ap.add_argument("--sets", default="nyu,procrooms,boxes", help="comma-separated: nyu, procrooms, boxes")
     ap.add_argument("--out", default=None, help="write every per-view row and the summary as JSON here")
     args = ap.parse_args()
     logging.disable(logging.WARNING)
-    sets = {"NYU (real)": lambda: nyu_views(args.nyu),
-            "ProcRooms product test views": lambda: procrooms_views(args.procrooms, args.seed),
-            "box rooms (other renderer)": lambda: box_views(args.boxes, 5000 + args.seed)}
+    if args.methods:
+        for m in set(METHODS) - set(args.methods.split(";")):
+            del METHODS[m]
+    sets = {"NYU (real)": ("nyu", lambda: nyu_views(args.nyu)),
+            "ProcRooms product test views": ("procrooms", lambda: procrooms_views(args.procrooms, args.seed)),
+            "box rooms (other renderer)": ("boxes", lambda: box_views(args.boxes, 5000 + args.seed))}
+    sets = {name: views for name, (key, views) in sets.items() if key in args.sets.split(",")}
     result = {}
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory() as tmp:

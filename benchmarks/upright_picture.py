@@ -35,7 +35,7 @@ def main() -> None:
     z = LearnedDepth(weights_path()).predict(rgb, K)[0]
     c = calibrate(rgb, K.fx)
     geo = scene_geometry(z, np.ones(z.shape, bool), K, GeometrySettings(), CameraSettings(),
-                         upright=Upright(c.down, c.confidence), measured=False)
+                         upright=Upright(c.down, c.confidence), measured=False, scale=GeometrySettings().scale)
     hi = float(np.percentile(gt[gt > 0], 99))
 
     def preview(d):

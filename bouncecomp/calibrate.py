@@ -53,8 +53,10 @@ MAX_VERTICAL_TILT_DEG = 60.0
 """The room's vertical must lie within this angle of the image's vertical axis (the camera is not pointed at the floor)."""
 USABLE_CONFIDENCE = 0.5
 """Below this the lines are not trusted for gravity: the shot behaves as without calibration."""
-FOCAL_MAX_REL_SIGMA = 0.04
-"""The focal length from the lines is used only when its relative standard error is below this."""
+FOCAL_MAX_REL_SIGMA = 0.015
+"""The focal length from the lines is used only when its relative standard error is below this. On the
+real NYU frames the refit claimed 2.1% and 2.7% where it missed by 35% and 92% (and 1.3% where it was
+within 5%); on box rooms it claims 0.2-1.3% and is within 2%. The bar lets only the clear cases pass."""
 HYPOTHESES = 400
 
 
@@ -220,12 +222,13 @@ def _refit(seg, weight, labels, D0, cx, cy, f0, fit_focal):
 
 
 def calibrate(rgb: np.ndarray, focal_px: Optional[float] = None, *, seed: int = 0,
-              segments: Optional[np.ndarray] = None) -> Calibration:
+              segments: Optional[np.ndarray] = None, fallback_fov: float = 60.0) -> Calibration:
     """The camera of an (H, W, 3) uint8 photo from its lines.
 
     ``focal_px`` (pixels of this image) when known (EXIF or the user); otherwise the
-    lines are asked for it too. Never fails: a photo without usable lines gets
-    confidence 0 and a level camera, with a note saying why.
+    lines are asked for it too, and where they do not pin it down, pitch and roll are
+    read again with the ``fallback_fov`` lens the shot will then use. Never fails: a
+    photo without usable lines gets confidence 0 and a level camera, with a note saying why.
     """
     H, W = rgb.shape[:2]
     cx, cy = (W - 1) / 2.0, (H - 1) / 2.0
@@ -279,7 +282,7 @@ def calibrate(rgb: np.ndarray, focal_px: Optional[float] = None, *, seed: int = 
     # The up direction's error: the rotation's components perpendicular to it (cov is of the
     # rotation vector applied on the camera side, which turns down by w x down).
     P = np.eye(3) - np.outer(down, down)
-    up_var = float(np.trace(P @ cov[:3, :3] @ P.T))
+    up_var = float(np.trace(P @ cov[:3, :3] @ P.T)) if np.isfinite(cov).all() else math.inf
     up_sigma = math.degrees(math.sqrt(max(up_var, 0.0))) if math.isfinite(up_var) else math.inf
     focal_sigma = math.sqrt(max(float(cov[3, 3]), 0.0)) if fit_focal and math.isfinite(cov[3, 3]) else math.inf
     supported = sum(c >= 3 for c in counts)
@@ -296,7 +299,12 @@ def calibrate(rgb: np.ndarray, focal_px: Optional[float] = None, *, seed: int = 
         if focal_sigma <= FOCAL_MAX_REL_SIGMA and FOV_GRID_DEG[0] - 6 <= fov <= FOV_GRID_DEG[-1] + 12:
             focal = float(f)
         else:
-            notes.append(f"the lines do not pin down the focal length (relative error {focal_sigma:.2f})")
+            # The rotation was fitted with a focal length the shot will not use: read it again with the
+            # lens it will use.
+            fixed = calibrate(rgb, 0.5 * W / math.tan(math.radians(fallback_fov) / 2), seed=seed, segments=seg)
+            note = (f"the lines do not pin down the focal length (relative error {focal_sigma:.3f}); "
+                    f"pitch and roll read with a {fallback_fov:g} deg lens")
+            return _with_note(fixed, "; ".join(filter(None, [note, fixed.note])))
     if confidence < USABLE_CONFIDENCE:
         notes.append(f"low confidence {confidence:.2f} ({int(np.sum(labels >= 0))} of {len(seg)} segments agree, "
                      f"up direction +-{up_sigma:.1f} deg)")

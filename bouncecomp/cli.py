@@ -112,7 +112,7 @@ def _shot_options(
     roll: Annotated[Optional[float], typer.Option(help="Degrees the camera is turned about its axis, + when the horizon rises to the right [default: from the lines, else 0].")] = None,
     calibrate: Annotated[Optional[bool], typer.Option("--calibrate/--no-calibrate", help="Read pitch, roll and (without EXIF) focal length from the photo's lines [default: on].")] = None,
     camera_height: Annotated[Optional[float], typer.Option(help="Camera height above the floor in metres: the prior's room, and the scale of estimated depth [default: 1.5 for the prior].")] = None,
-    scale: Annotated[Optional[str], typer.Option(help="Metric scale of estimated depth: network, camera-height or blend (their geometric mean) [default: network; camera-height when --camera-height is given].")] = None,
+    scale: Annotated[Optional[str], typer.Option(help="Metric scale of estimated depth: network, camera-height or blend (their geometric mean) [default: blend; camera-height when --camera-height is given].")] = None,
     start: Annotated[Optional[str], typer.Option(help="Start pixel U,V [default: centre column, 40% down].")] = None,
     start_depth: Annotated[Optional[float], typer.Option(help="Start depth in metres [default: nearest depth whose landing spot is in view].")] = None,
     start_point: Annotated[Optional[str], typer.Option(help="Start as a camera-space point X,Y,Z in metres.")] = None,

@@ -269,10 +269,11 @@ class GeometrySettings:
     """Cut a triangle whose depth span exceeds this fraction of its nearest depth."""
     max_depth: float = 30.0
     """Depth beyond this (metres) is treated as no surface."""
-    scale: str = "network"
-    """Metric scale of an estimated depth once its floor is upright: "network" (the estimate's own),
-    "camera-height" (the camera camera_height above the floor; giving --camera-height asks for it) or
-    "blend" (the geometric mean of those two camera heights)."""
+    scale: str = "blend"
+    """Metric scale of an estimated depth once its floor is upright: "network" (the estimate's own, or
+    H's after re-simulation), "camera-height" (the camera camera_height above the floor; giving
+    --camera-height asks for it) or "blend" (the geometric mean of those two camera heights: the best
+    on real and other-renderer rooms in benchmarks/bench_scene.py)."""
 
 
 @dataclass(frozen=True)

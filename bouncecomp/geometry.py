@@ -227,7 +227,7 @@ def upright_floor(z: np.ndarray, valid: np.ndarray, K: Intrinsics, upright: Upri
     """The floor with its normal held to gravity from the lines, and the depth made consistent with it.
 
     (H, W) depth in metres -> (floor or None, corrected depth (H, W) float32 or None when the depth is kept,
-    the source of gravity ("lines" or "floor"), notes).
+    the source of gravity (``upright.source``, or "floor" when the depth's own floor won), notes).
 
     1. The depth's own floor is found around the lines' down direction (UPRIGHT_SEARCH_DEG wide): even
        tilted, it says which pixels are floor.
@@ -237,14 +237,14 @@ def upright_floor(z: np.ndarray, valid: np.ndarray, K: Intrinsics, upright: Upri
        usable lines hold it upright. A note says so when they disagree by more than AGREE_DEG. A
        measured map held upright keeps its depth; the floor's height is the median of its floor
        pixels along gravity (least squares with the normal fixed, made robust).
-    3. Estimated depth is remapped, z' = A z^b, with b fitted on the floor's pixels so that they lie
-       on a plane normal to gravity: a tilted floor is a depth range squeezed or stretched with
-       distance, and a remap of depth alone keeps everything standing on the floor standing where it
-       stood (an object's feet and the floor beside them have the same depth, so they move together).
-       A then sets the metric scale (``scale``): "network", the network's own (the floor pixels keep
-       their geometric-mean depth); "camera-height", the camera ``camera_height`` above the floor;
-       "blend", the geometric mean of those two heights. Pixels on the floor
-       plane then get its exact depth (ray-plane intersection).
+    3. An estimated depth is made consistent with the upright floor. A remap z' = A z^b is fitted on
+       the floor's pixels so that they lie on a plane normal to gravity (a tilted floor is a depth
+       range squeezed or stretched with distance). ``scale`` then sets A: "network" keeps the
+       network's own scale (the floor pixels keep their geometric-mean depth); "camera-height" puts
+       the camera ``camera_height`` above the floor; "blend" takes the geometric mean of those two
+       heights. Pixels on the floor plane get its exact depth (ray-plane intersection), things that
+       stand on it move with the floor at their feet, and the rest take the remap
+       (``_stand_on_floor``).
     """
     notes: list[str] = []
     down = np.asarray(upright.down, dtype=np.float64)
@@ -345,9 +345,39 @@ def _stand_on_floor(z: np.ndarray, z_remap: np.ndarray, floor_px: np.ndarray, z_
     foot &= (ratio < contact) & (ratio > 1 / contact) & np.isfinite(zp[below])
     scale = np.where(foot, zp[below] / np.maximum(zf[below], 1e-9), np.nan)
     s = scale[seg].reshape(W, H).T
+    s = _smooth_along_rows(s, z, max(3, W // 40))
     out = np.where(np.isfinite(s), z * np.where(np.isfinite(s), s, 1.0), z_remap)
     out[floor_px] = z_plane[floor_px]
     return out, float(np.isfinite(s).mean())
+
+
+def _smooth_along_rows(s: np.ndarray, z: np.ndarray, width: int, same_surface: float = 0.05) -> np.ndarray:
+    """The per-run factors ``s`` (H, W; NaN off the runs) averaged in log along each row over ``width``
+    pixels: one column's foot is as noisy as the depth there, and unsmoothed the corrected depth shows
+    a seam between every two columns. A pixel keeps its own factor where the average strays from it by
+    more than ``same_surface`` in log with the depth jumping too (the average crossed onto another thing)."""
+    import cv2
+
+    m = np.isfinite(s)
+    if not m.any():
+        return s
+    logs = np.where(m, np.log(np.where(m, s, 1.0)), 0.0).astype(np.float32)
+    num = cv2.blur(logs, (width, 1), borderType=cv2.BORDER_REPLICATE)
+    den = cv2.blur(m.astype(np.float32), (width, 1), borderType=cv2.BORDER_REPLICATE)
+    avg = num / np.maximum(den, 1e-6)
+    zl = np.log(np.maximum(z, 1e-6)).astype(np.float32)
+    z_avg = cv2.blur(zl, (width, 1), borderType=cv2.BORDER_REPLICATE)
+    stray = (np.abs(avg - logs) > same_surface) & (np.abs(z_avg - zl) > same_surface)
+    out = np.where(m & ~stray, np.exp(avg), s)
+    # A pixel off the runs that stand (a wall's foot hidden behind a box) takes the factor of the
+    # standing things beside it in its row, where they are at about its depth.
+    wide = 4 * width
+    num = cv2.blur(logs, (wide, 1), borderType=cv2.BORDER_REPLICATE)
+    den = cv2.blur(m.astype(np.float32), (wide, 1), borderType=cv2.BORDER_REPLICATE)
+    zm = cv2.blur(np.where(m, zl, 0).astype(np.float32), (wide, 1), borderType=cv2.BORDER_REPLICATE)
+    near = ~m & (den > 0.1) & (np.abs(zm / np.maximum(den, 1e-6) - zl) < 2 * same_surface)
+    out[near] = np.exp(num[near] / den[near])
+    return out
 
 
 def scene_geometry(z: np.ndarray, valid: np.ndarray, K: Intrinsics, settings: GeometrySettings,

@@ -109,11 +109,12 @@ def _throw_in_working_pixels(cfg: ShotConfig, scale: float):
 
 
 def _resimulate(cfg: ShotConfig, rgb, Kw: Intrinsics, depth: DepthMap, geo: SceneGeometry, launch: Launch,
-                simulated: Trajectory, camera: Optional["CameraUsed"] = None):
+                simulated: Trajectory, camera: Optional["CameraUsed"] = None, raw: Optional[DepthMap] = None):
     """Equation 3, X' = G(I, S(H(I, Z0, X0), rho)), or the part of it ``cfg.resim`` asks for.
 
     ``camera`` (the shot's) holds the rescaled floor upright as the first geometry did; without it
-    (the evaluation's samples) the floor is the depth's own.
+    (the evaluation's samples) the floor is the depth's own. ``raw`` is the network's depth before the
+    geometry made it consistent with the floor: H rescales that one, as in training.
 
     In ``full``, a correction by G that gains the ball energy is kept only up to
     where the gain starts, and the ball is simulated on from there; ``info`` says so.
@@ -143,14 +144,19 @@ def _resimulate(cfg: ShotConfig, rgb, Kw: Intrinsics, depth: DepthMap, geo: Scen
     if cfg.resim == "depth" and measured:
         info["depth_range"] = "kept: the depth map was given (--depth), so H does not rescale it"
     elif cfg.resim in ("full", "depth"):
-        z_min, z_max = rs.correct_depth_range(models, encoding, depth.z, depth.valid, x0)
+        # H corrects the range of the network's own depth (what it was trained on), not of the map the
+        # upright floor already changed; the rescaled map is then made upright again.
+        z0 = raw if raw is not None else depth
+        z_min, z_max = rs.correct_depth_range(models, encoding, z0.z, z0.valid, x0)
         info["depth_range_m"] = [round(z_min, 3), round(z_max, 3)]
-        z1 = rs.rescale_depth(depth.z, z_min, z_max).astype(np.float32)
+        z1 = rs.rescale_depth(z0.z, z_min, z_max).astype(np.float32)
         try:
-            # H's range is the scale now: the floor is held upright again, at the network's scale.
+            # The floor is held upright again; H's range is the depth's own scale in the shot's scale rule.
             geo_c = scene_geometry(z1, depth.valid, Kw, cfg.geometry, camera.settings if camera else cfg.camera,
                                    g=cfg.physics.gravity, seed=cfg.seed,
-                                   upright=camera.upright if camera else None, measured=False)
+                                   upright=camera.upright if camera else None, measured=False,
+                                   scale=cfg.geometry.scale,
+                                   camera_height=cfg.camera.height_or_default)
             if geo_c.depth_z is not None:
                 z1 = geo_c.depth_z
             sim1, _ = simulate(geo_c, cfg.ball, cfg.surface, launch, cfg.physics)
@@ -225,10 +231,12 @@ def resolve_camera(work: np.ndarray, K: Intrinsics, cfg: ShotConfig) -> CameraUs
     cam = cfg.camera
     scale = work.shape[1] / K.width
     focal_known = K.source != "fov" or cam.fov is not None
-    calib = None
+    calib, notes, sources = None, [], {}
     if cam.calibrate and (cam.pitch is None or cam.roll is None or not focal_known):
-        calib = calibrate(work, K.fx * scale if focal_known else None, seed=cfg.seed)
-    notes, sources = [], {}
+        try:
+            calib = calibrate(work, K.fx * scale if focal_known else None, seed=cfg.seed, fallback_fov=K.fov_deg)
+        except (ValueError, np.linalg.LinAlgError) as exc:  # a degenerate fit must not fail the shot
+            notes.append(f"calibration failed ({exc}); the camera is taken level")
     use = calib is not None and calib.usable
     if calib is not None and not use:
         notes.append(f"calibration: {calib.note or 'the lines are not confident'}; the camera is taken level "
@@ -340,7 +348,7 @@ def compose(photo: str | Path | Photo, config: Optional[ShotConfig] = None, *,
     geo = scene_geometry(depth.z, depth.valid, Kw, cfg.geometry, camera.settings, g=cfg.physics.gravity,
                          seed=cfg.seed, upright=upright, measured=backend_name == "file",
                          scale=cfg.geometry.scale, camera_height=cfg.camera.height_or_default)
-    depth = _consistent(depth, geo)
+    raw_depth, depth = depth, _consistent(depth, geo)
     notes += list(geo.notes)
     if geo.gravity_source == "pitch":
         notes.append(f"no floor found: gravity from --pitch {camera.settings.pitch_or_level:g} deg")
@@ -355,7 +363,8 @@ def compose(photo: str | Path | Photo, config: Optional[ShotConfig] = None, *,
     t0 = time.perf_counter()
     final, resim_info = simulated, {"mode": "off"}
     if cfg.resim != "off":
-        final, geo, depth, resim_info = _resimulate(cfg, work, Kw, depth, geo, launch, simulated, camera)
+        final, geo, depth, resim_info = _resimulate(cfg, work, Kw, depth, geo, launch, simulated, camera,
+                                                      raw_depth)
         notes.append(f"re-simulation {cfg.resim}: " + ", ".join(f"{k} {v}" for k, v in resim_info.items()
                                                                  if k != "mode"))
     done("resim", t0)

@@ -48,12 +48,16 @@ def test_calibration_is_identical_run_to_run_for_a_seed():
     assert np.array_equal(a.labels, b.labels)
 
 
-@pytest.mark.parametrize("kind", ["flat", "noise", "gradient"])
+@pytest.mark.parametrize("kind", ["flat", "noise", "gradient", "tiny", "stripes"])
 def test_a_photo_without_lines_gets_no_confidence_and_a_level_camera(kind):
     rng = np.random.default_rng(0)
     rgb = {"flat": np.full((240, 320, 3), 128, np.uint8),
            "noise": rng.integers(0, 256, (240, 320, 3)).astype(np.uint8),
-           "gradient": np.repeat(np.linspace(40, 220, 240)[:, None, None], 320, 1).repeat(3, 2).astype(np.uint8)}[kind]
+           "gradient": np.repeat(np.linspace(40, 220, 240)[:, None, None], 320, 1).repeat(3, 2).astype(np.uint8),
+           "tiny": np.full((3, 5, 3), 200, np.uint8),
+           # parallel lines of one direction only: no room frame to fit
+           "stripes": np.repeat(((np.arange(320) // 20) % 2 * 200 + 20)[None, :, None], 240, 0).repeat(3, 2)
+           .astype(np.uint8)}[kind]
     c = calibrate(rgb)
     assert not c.usable and c.confidence < 0.5 and c.note
     assert (c.pitch, c.roll, c.focal_px) == (0.0, 0.0, None)
@@ -179,3 +183,15 @@ def test_cli_shot_records_the_camera_in_trajectory_json(box_photo, tmp_path):
     assert cam["roll_deg"] == 2.5 and abs(cam["pitch_deg"] - 16.0) < 1
     assert cam["lines"]["confidence"] >= 0.5
     assert traj["gravity_source"] == "user"
+
+
+def test_a_shot_with_the_lines_is_identical_run_to_run(box_photo):
+    from bouncecomp.config import DepthSettings
+    from bouncecomp.pipeline import compose
+
+    folder, v = box_photo
+    cfg = ShotConfig(depth=DepthSettings(backend="prior"), resim="off", seed=5)
+    a, b = (compose(folder / "box.png", cfg, render=False) for _ in range(2))
+    assert a.geometry.gravity_source == "lines"
+    assert np.array_equal(a.frames.position, b.frames.position)
+    assert np.array_equal(a.depth.z, b.depth.z) and a.camera.to_dict() == b.camera.to_dict()
