@@ -12,7 +12,7 @@ from typing import Optional
 
 import numpy as np
 
-from .camera import Intrinsics, unproject, unproject_depth
+from .camera import Intrinsics, unproject
 from .config import CameraSettings, GeometrySettings
 
 log = logging.getLogger("bouncecomp")
@@ -259,9 +259,10 @@ def upright_floor(z: np.ndarray, valid: np.ndarray, K: Intrinsics, upright: Upri
 
     ray_down = ray_dot(down)  # > 0 below the horizon
     below = valid & (z > 0) & np.isfinite(z) & (ray_down > math.sin(math.radians(4.0)))
-    step = max(1, int(math.sqrt(z.size / 20000)))
+    step = max(1, int(math.sqrt(z.size / 10000)))  # about 10000 points for the RANSAC
     sample = below[::step, ::step]
-    pts = unproject_depth(z.astype(np.float64), K)[::step, ::step][sample]
+    zs = z[::step, ::step].astype(np.float64)
+    pts = np.stack([u[::step][None, :] * zs, v[::step][:, None] * zs, zs], axis=-1)[sample]
     # The usual window first, so that a steep plane lower in the frame (a wall's foot) does not win
     # over a floor the depth only tilts a little; the wide window only when that finds nothing.
     found = find_floor(pts, down, seed=seed) or find_floor(pts, down, seed=seed, max_tilt_deg=UPRIGHT_SEARCH_DEG)
@@ -308,11 +309,12 @@ def upright_floor(z: np.ndarray, valid: np.ndarray, K: Intrinsics, upright: Upri
     # The power law is only known over the floor's depths; outside them the ratio z'/z is held at its
     # value at the nearest end (a far wall keeps the far floor's correction instead of running off).
     lo, hi = np.exp(np.percentile(logz[keep], [2, 98]))
-    zc = np.clip(z.astype(np.float64), lo, hi)
-    z1 = h * np.exp(c) * np.power(zc, b) * (z / zc)
+    z = z.astype(np.float32, copy=False)
+    zc = np.clip(z, np.float32(lo), np.float32(hi))
+    z1 = np.float32(h * math.exp(c)) * np.power(zc, np.float32(b)) * (z / zc)
     floor_px = below & (np.abs(z1 * ray_down - h) < np.maximum(0.02, 0.015 * z1))
-    z_plane = np.where(below, h / np.maximum(ray_down, 1e-9), np.inf)
-    z1, standing = _stand_on_floor(z.astype(np.float64), z1, floor_px, z_plane)
+    z_plane = np.where(below, np.float32(h) / np.maximum(ray_down, np.float32(1e-6)), np.float32(np.inf))
+    z1, standing = _stand_on_floor(z, z1, floor_px, z_plane)
     notes.append(f"depth made consistent with the upright floor {h:.2f} m below the camera: "
                  f"{floor_px.mean():.0%} of the pixels set on it, {standing:.0%} moved with the floor at their "
                  f"feet, the rest remapped z' = {h * math.exp(c):.3f} z^{b:.2f}")
@@ -361,22 +363,24 @@ def _smooth_along_rows(s: np.ndarray, z: np.ndarray, width: int, same_surface: f
     m = np.isfinite(s)
     if not m.any():
         return s
-    logs = np.where(m, np.log(np.where(m, s, 1.0)), 0.0).astype(np.float32)
-    num = cv2.blur(logs, (width, 1), borderType=cv2.BORDER_REPLICATE)
-    den = cv2.blur(m.astype(np.float32), (width, 1), borderType=cv2.BORDER_REPLICATE)
-    avg = num / np.maximum(den, 1e-6)
+    mf = m.astype(np.float32)
+    logs = np.log(np.where(m, s, 1.0).astype(np.float32))  # 0 off the runs
+
+    def row_blur(a, w):
+        return cv2.blur(a, (w, 1), borderType=cv2.BORDER_REPLICATE)
+
+    avg = row_blur(logs, width) / np.maximum(row_blur(mf, width), 1e-6)
     zl = np.log(np.maximum(z, 1e-6)).astype(np.float32)
-    z_avg = cv2.blur(zl, (width, 1), borderType=cv2.BORDER_REPLICATE)
-    stray = (np.abs(avg - logs) > same_surface) & (np.abs(z_avg - zl) > same_surface)
-    out = np.where(m & ~stray, np.exp(avg), s)
+    stray = (np.abs(avg - logs) > same_surface) & (np.abs(row_blur(zl, width) - zl) > same_surface)
+    out = s.copy()
+    own = m & ~stray
+    out[own] = np.exp(avg[own])
     # A pixel off the runs that stand (a wall's foot hidden behind a box) takes the factor of the
     # standing things beside it in its row, where they are at about its depth.
     wide = 4 * width
-    num = cv2.blur(logs, (wide, 1), borderType=cv2.BORDER_REPLICATE)
-    den = cv2.blur(m.astype(np.float32), (wide, 1), borderType=cv2.BORDER_REPLICATE)
-    zm = cv2.blur(np.where(m, zl, 0).astype(np.float32), (wide, 1), borderType=cv2.BORDER_REPLICATE)
-    near = ~m & (den > 0.1) & (np.abs(zm / np.maximum(den, 1e-6) - zl) < 2 * same_surface)
-    out[near] = np.exp(num[near] / den[near])
+    den = np.maximum(row_blur(mf, wide), 1e-6)
+    near = ~m & (den > 0.1) & (np.abs(row_blur(zl * mf, wide) / den - zl) < 2 * same_surface)
+    out[near] = np.exp(row_blur(logs, wide)[near] / den[near])
     return out
 
 
