@@ -19,7 +19,7 @@ from .camera import Intrinsics
 from .calibrate import Calibration, calibrate, down_from_angles
 from .config import CameraSettings, ShotConfig
 from .depth import DepthMap, get_backend, resolve_name
-from .errors import BackendUnavailable, InputError, ShotError
+from .errors import InputError
 from .geometry import SceneGeometry, Upright, scene_geometry
 from .image import Photo, load_photo, photo_intrinsics, working_copy
 from .physics import Launch, resolve_throw, simulate
@@ -106,98 +106,6 @@ def _throw_in_working_pixels(cfg: ShotConfig, scale: float):
     def s(uv):
         return None if uv is None else ((uv[0] + 0.5) * scale - 0.5, (uv[1] + 0.5) * scale - 0.5)
     return replace(t, start_uv=s(t.start_uv), aim_uv=s(t.aim_uv))
-
-
-def _resimulate(cfg: ShotConfig, rgb, Kw: Intrinsics, depth: DepthMap, geo: SceneGeometry, launch: Launch,
-                simulated: Trajectory, camera: Optional["CameraUsed"] = None, raw: Optional[DepthMap] = None):
-    """Equation 3, X' = G(I, S(H(I, Z0, X0), rho)), or the part of it ``cfg.resim`` asks for.
-
-    ``camera`` (the shot's) holds the rescaled floor upright as the first geometry did; without it
-    (the evaluation's samples) the floor is the depth's own. ``raw`` is the network's depth before the
-    geometry made it consistent with the floor: H rescales that one, as in training.
-
-    In ``full``, a correction by G that gains the ball energy is kept only up to
-    where the gain starts, and the ball is simulated on from there; ``info`` says so.
-
-    Returns the final trajectory (physics rate past 1.5 s), the geometry and depth
-    it lives in (the corrected ones, when H ran) and a record of what changed.
-    """
-    from .depth.learned import LearnedDepth, weights_available, weights_path
-    from .resim import resimulate as rs
-
-    info: dict = {"mode": cfg.resim}
-    # A depth map given with --depth is a measurement (a sensor, a render, a hand-made map): the method
-    # corrects simulations on estimated depth, and rescaling a measurement would only move occlusion and
-    # shadows off the photo. Asked for explicitly (--resim traj / depth), a network still runs.
-    measured = cfg.depth.backend == "file"
-    if measured and cfg.resim == "full":
-        info.update(depth_range="kept: the depth map was given (--depth)",
-                    trajectory="kept: simulated on the given depth map (ask for --resim traj to correct it)")
-        return simulated, geo, depth, info
-    if not weights_available():
-        raise BackendUnavailable("the re-simulation", "it needs the image encoder of the learned depth network, "
-                                 "whose weights are not in the models folder; use --resim off")
-    models = rs.load_models()
-    _, encoding = LearnedDepth(weights_path()).predict(rgb, Kw)
-    x0 = rs.network_states(simulated)
-    geo1, sim1, depth1 = geo, simulated, depth
-    if cfg.resim == "depth" and measured:
-        info["depth_range"] = "kept: the depth map was given (--depth), so H does not rescale it"
-    elif cfg.resim in ("full", "depth"):
-        # H corrects the range of the network's own depth (what it was trained on), not of the map the
-        # upright floor already changed; the rescaled map is then made upright again.
-        z0 = raw if raw is not None else depth
-        z_min, z_max = rs.correct_depth_range(models, encoding, z0.z, z0.valid, x0)
-        info["depth_range_m"] = [round(z_min, 3), round(z_max, 3)]
-        z1 = rs.rescale_depth(z0.z, z_min, z_max).astype(np.float32)
-        try:
-            # The floor is held upright again; H's range is the depth's own scale in the shot's scale rule.
-            geo_c = scene_geometry(z1, depth.valid, Kw, cfg.geometry, camera.settings if camera else cfg.camera,
-                                   g=cfg.physics.gravity, seed=cfg.seed,
-                                   upright=camera.upright if camera else None, measured=False,
-                                   scale=cfg.geometry.scale,
-                                   camera_height=cfg.camera.height_or_default)
-            if geo_c.depth_z is not None:
-                z1 = geo_c.depth_z
-            sim1, _ = simulate(geo_c, cfg.ball, cfg.surface, launch, cfg.physics)
-            # The shot shows the corrected scene: occlusion and shadows use this depth too.
-            geo1 = geo_c
-            depth1 = replace(depth, z=z1,
-                             source=f"{depth.source}, range rescaled by H to [{z_min:.2f}, {z_max:.2f}] m")
-        except ShotError as exc:  # e.g. the rescaled scene now lies in front of the throw's start
-            info["depth_range"] = f"kept: the throw cannot run in the rescaled scene ({exc})"
-    if cfg.resim == "depth":
-        return sim1, geo1, depth1, info
-    rng = np.random.default_rng(cfg.seed)
-    x = rs.update_trajectory(models, encoding, rs.network_states(sim1), float(rng.standard_normal()))
-    x, moved = rs.push_out_of_mesh(x, geo1.vertices, geo1.faces, cfg.ball.radius, geo1.floor)
-    info["pushed_out_m"] = round(float(moved.max()), 4)
-    excess = rs.energy_excess_of(x, geo1.gravity)
-    rise = float(excess.sum())
-    info["energy_rise_J_per_kg"] = round(rise, 3)
-    if cfg.resim == "full" and rise > rs.ENERGY_RISE_LIMIT:
-        # A ball cannot gain energy: past the point where G's correction starts to, it is not physical
-        # (a throw unlike those G was trained on, say). Keep the motion up to there and simulate on.
-        keep = rs.physical_prefix(excess)
-        if keep < 3:
-            info["fallback"] = (f"G's correction gains {rise:.2f} J/kg of energy from its start: the simulation "
-                                "on H's corrected depth is kept")
-            return sim1, geo1, depth1, info
-        x = x[:keep]
-        info["fallback"] = (f"G's correction gains {rise:.2f} J/kg of energy (limit {rs.ENERGY_RISE_LIMIT}): it is "
-                            f"kept to {(keep - 1) / rs.HZ:.2f} s, where the gain starts, and simulated on from there")
-    corrected = rs.corrected_trajectory(x, geo1.gravity, cfg.ball.radius, sim1.orientation[0], launch.spin)
-    if cfg.physics.duration > corrected.t[-1] + 1e-9:
-        rest = replace(cfg.physics, duration=cfg.physics.duration - float(corrected.t[-1]))
-        try:
-            tail, _ = simulate(geo1, cfg.ball, cfg.surface, rs.continue_launch(corrected, launch.spin), rest)
-        except ShotError as exc:
-            if "fallback" not in info:
-                raise
-            info["fallback"] += f"; that failed ({exc}), so the simulation on H's corrected depth is kept"
-            return sim1, geo1, depth1, info
-        corrected = rs.concat(corrected, tail)
-    return corrected, geo1, depth1, info
 
 
 @dataclass(frozen=True)
@@ -363,8 +271,10 @@ def compose(photo: str | Path | Photo, config: Optional[ShotConfig] = None, *,
     t0 = time.perf_counter()
     final, resim_info = simulated, {"mode": "off"}
     if cfg.resim != "off":
-        final, geo, depth, resim_info = _resimulate(cfg, work, Kw, depth, geo, launch, simulated, camera,
-                                                      raw_depth)
+        from .resim.resimulate import resimulate  # torch and the networks only when asked for
+
+        final, geo, depth, resim_info = resimulate(cfg, work, Kw, depth, geo, launch, simulated, raw=raw_depth,
+                                                   upright=camera.upright, camera=camera.settings)
         notes.append(f"re-simulation {cfg.resim}: " + ", ".join(f"{k} {v}" for k, v in resim_info.items()
                                                                  if k != "mode"))
     done("resim", t0)

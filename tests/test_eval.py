@@ -17,7 +17,7 @@ def tiny_world(tmp_path_factory, gl):
     trained on it, in a models folder of their own (BOUNCECOMP_MODELS, so spawned workers see it too)."""
     from bouncecomp.config import MODELS_ENV
     from bouncecomp.depth.net import DepthNet, DepthNetConfig
-    from bouncecomp.depth.train import save_weights
+    from bouncecomp.depth.net import save_weights
     from bouncecomp.resim import resimulate
     from bouncecomp.synth import dataset
 

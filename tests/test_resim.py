@@ -164,7 +164,7 @@ def tiny_models(tmp_path, monkeypatch):
     """A tiny depth network and tiny G and H with random weights, in a models/ folder of their own."""
     from bouncecomp import weights
     from bouncecomp.depth.net import DepthNet, DepthNetConfig
-    from bouncecomp.depth.train import save_weights
+    from bouncecomp.depth.net import save_weights
     from bouncecomp.resim import resimulate
     from bouncecomp.resim.train import save_nets
 

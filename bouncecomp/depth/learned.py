@@ -32,7 +32,7 @@ def weights_available() -> bool:
 @lru_cache(maxsize=2)
 def _load(path: str):
     # Loaded once per process and reused for every photo (batch workers included).
-    from .train import load_weights
+    from .net import load_weights
 
     return load_weights(path)
 

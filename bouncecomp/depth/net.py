@@ -17,13 +17,18 @@ the photo's own intrinsics.
 """
 from __future__ import annotations
 
+import json
 import math
 from dataclasses import asdict, dataclass
+from pathlib import Path
 
 import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import nn
+
+from .. import weights
+from ..errors import InputError
 
 # fx / width of a 60 degree horizontal field of view: the data set's default camera.
 CANONICAL_FX_NORM = 0.5 / math.tan(math.radians(30.0))
@@ -176,3 +181,27 @@ def predict(net: DepthNet, rgb: np.ndarray, fx: float) -> tuple[np.ndarray, np.n
     d = cv2.resize(d, (W, H), interpolation=cv2.INTER_LINEAR)
     d *= (fx / W) / CANONICAL_FX_NORM  # canonical camera -> this photo's camera
     return d.astype(np.float32), enc[0].numpy()
+
+
+def save_weights(net: DepthNet, path: str | Path, card: dict) -> Path:
+    """The weights as safetensors plus the JSON card beside them (config needed to rebuild the net)."""
+    path = Path(path)
+    card = dict(card, net_config=net.cfg.to_dict(), parameters=parameter_count(net))
+    weights.save_safetensors(net.state_dict(), path, metadata={"net_config": net.cfg.to_dict()})
+    path.with_suffix(".json").write_text(json.dumps(card, indent=2) + "\n")
+    return path
+
+
+def load_weights(path: str | Path) -> DepthNet:
+    """Rebuild a DepthNet from safetensors weights and their card."""
+    path = Path(path)
+    tensors = weights.load_safetensors(path)
+    card_file = path.with_suffix(".json")
+    try:
+        cfg = DepthNetConfig.from_dict(json.loads(card_file.read_text())["net_config"])
+    except (OSError, KeyError, ValueError, TypeError) as exc:
+        raise InputError(f"model card missing or without net_config ({exc})", path=card_file) from None
+    net = DepthNet(cfg)
+    net.load_state_dict(tensors)
+    net.eval()
+    return net

@@ -19,9 +19,8 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from .. import weights
 from ..errors import InputError
-from .net import CANONICAL_FX_NORM, DepthNet, DepthNetConfig, parameter_count
+from .net import CANONICAL_FX_NORM, DepthNet, DepthNetConfig, load_weights, parameter_count, save_weights
 
 log = logging.getLogger("bouncecomp")
 
@@ -289,30 +288,6 @@ def _write_log(work: Path, history: list[dict]) -> None:
                "val loss": (ep, [h["val_loss"] for h in history]),
                "val AbsRel": (ep, [h["val_absrel"] for h in history])},
               work / "depth_losses.png", title="depth network", xlabel="epoch", ylabel="loss", log_y=True)
-
-
-def save_weights(net: DepthNet, path: str | Path, card: dict) -> Path:
-    """The weights as safetensors plus the JSON card beside them (config needed to rebuild the net)."""
-    path = Path(path)
-    card = dict(card, net_config=net.cfg.to_dict(), parameters=parameter_count(net))
-    weights.save_safetensors(net.state_dict(), path, metadata={"net_config": net.cfg.to_dict()})
-    path.with_suffix(".json").write_text(json.dumps(card, indent=2) + "\n")
-    return path
-
-
-def load_weights(path: str | Path) -> DepthNet:
-    """Rebuild a DepthNet from safetensors weights and their card."""
-    path = Path(path)
-    tensors = weights.load_safetensors(path)
-    card_file = path.with_suffix(".json")
-    try:
-        cfg = DepthNetConfig.from_dict(json.loads(card_file.read_text())["net_config"])
-    except (OSError, KeyError, ValueError, TypeError) as exc:
-        raise InputError(f"model card missing or without net_config ({exc})", path=card_file) from None
-    net = DepthNet(cfg)
-    net.load_state_dict(tensors)
-    net.eval()
-    return net
 
 
 def settings_dict(s: TrainSettings) -> dict:

@@ -9,7 +9,7 @@ simulated on the estimated depth, so that "Depth + fwdS." exists):
   matches the true depth's, then simulated;
 - 2D / 3D regression: the baselines of ``resim.nets.Regression``;
 - DepNet (H, re-simulate), TrajNet (G on X0) and Ours (H, re-simulate, G): the product's
-  own ``pipeline._resimulate``, so the numbers are those of what users run.
+  own ``resim.resimulate.resimulate``, so the numbers are those of what users run.
 
 Columns as the paper defines them (``trajectory_metrics``), each with a 95% bootstrap
 interval. The perceptual loss compares our image encoder's features (the depth network's
@@ -117,7 +117,7 @@ def run_methods(s: dict, i: int, *, prior: np.ndarray, equalise, regressions: di
 
     ``only`` limits the simulated rows (DepthEq + fwdS., DepNet, TrajNet, Ours) to those named.
     ``fallbacks``, when given, receives the names of the rows whose product run did not show G's
-    correction (it gained energy: ``pipeline._resimulate``).
+    correction (it gained energy: ``resim.resimulate.resimulate``).
     A method whose simulation fails on this sample gives NaN (counted, left out of its means).
     """
     import torch
@@ -125,9 +125,8 @@ def run_methods(s: dict, i: int, *, prior: np.ndarray, equalise, regressions: di
     from ..depth.base import DepthMap
     from ..geometry import scene_geometry
     from ..physics import Launch
-    from ..pipeline import _resimulate
     from ..resim.nets import T, project_uv
-    from ..resim.resimulate import network_states
+    from ..resim.resimulate import network_states, resimulate
     from ..synth.samples import ball_from_params, surface_from_params
     from ..trajectory import Trajectory
 
@@ -170,7 +169,7 @@ def run_methods(s: dict, i: int, *, prior: np.ndarray, equalise, regressions: di
         if name not in want:
             continue
         try:
-            traj, _, _, info = _resimulate(replace(cfg, resim=mode), rgb, K, depth, geo0, launch, sim0)
+            traj, _, _, info = resimulate(replace(cfg, resim=mode), rgb, K, depth, geo0, launch, sim0)
             out[name] = network_states(traj)
             if fallbacks is not None and "fallback" in info:
                 fallbacks.add(name)

@@ -9,17 +9,24 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import lru_cache
 from pathlib import Path
-from typing import Optional
+from typing import TYPE_CHECKING, Optional
 
 import numpy as np
 
 from .. import weights
-from ..errors import BackendUnavailable
+from ..camera import Intrinsics
+from ..config import CameraSettings, ShotConfig
+from ..depth.base import DepthMap
+from ..errors import BackendUnavailable, ShotError
+from ..geometry import SceneGeometry, Upright
 from ..trajectory import Trajectory
 from .nets import HZ, T, DepthCorrection, ResimConfig, TrajectoryUpdate, depth_statistics, rescale_depth
+
+if TYPE_CHECKING:
+    from ..physics import Launch
 
 MODES = ("full", "traj", "depth", "off")
 ENERGY_RISE_LIMIT = 0.25
@@ -207,3 +214,99 @@ __all__ = ["ENERGY_RISE_LIMIT", "MODES", "ResimModels", "bounce_states", "concat
            "correct_depth_range", "corrected_trajectory", "energy_excess_of", "load_models", "models_available",
            "network_states", "physical_prefix", "push_out_of_mesh", "rescale_depth", "rolling_orientation",
            "update_trajectory"]
+
+
+def resimulate(cfg: ShotConfig, rgb: np.ndarray, Kw: Intrinsics, depth: DepthMap, geo: SceneGeometry,
+               launch: Launch, simulated: Trajectory, *, raw: Optional[DepthMap] = None,
+               upright: Optional[Upright] = None, camera: Optional[CameraSettings] = None):
+    """Equation 3, X' = G(I, S(H(I, Z0, X0), rho)), or the part of it ``cfg.resim`` asks for.
+
+    ``rgb`` (H, W, 3) uint8 and ``Kw`` are the processed photo's; ``depth`` and ``geo`` the scene the
+    plain simulation ``simulated`` ran in. ``upright`` and ``camera`` (the shot's gravity from the
+    lines or the user, and its camera settings) hold the rescaled floor upright as the first geometry
+    did; without them (the evaluation's samples) the floor is the depth's own. ``raw`` is the
+    network's depth before the geometry made it consistent with the floor: H rescales that one, as in
+    training.
+
+    In ``full``, a correction by G that gains the ball energy is kept only up to
+    where the gain starts, and the ball is simulated on from there; ``info`` says so.
+
+    Returns the final trajectory (physics rate past 1.5 s), the geometry and depth
+    it lives in (the corrected ones, when H ran) and a record of what changed.
+    """
+    from ..depth.learned import LearnedDepth, weights_available, weights_path
+    from ..geometry import scene_geometry
+    from ..physics import simulate
+
+    info: dict = {"mode": cfg.resim}
+    # A depth map given with --depth is a measurement (a sensor, a render, a hand-made map): the method
+    # corrects simulations on estimated depth, and rescaling a measurement would only move occlusion and
+    # shadows off the photo. Asked for explicitly (--resim traj / depth), a network still runs.
+    measured = cfg.depth.backend == "file"
+    if measured and cfg.resim == "full":
+        info.update(depth_range="kept: the depth map was given (--depth)",
+                    trajectory="kept: simulated on the given depth map (ask for --resim traj to correct it)")
+        return simulated, geo, depth, info
+    if not weights_available():
+        raise BackendUnavailable("the re-simulation", "it needs the image encoder of the learned depth network, "
+                                 "whose weights are not in the models folder; use --resim off")
+    models = load_models()
+    _, encoding = LearnedDepth(weights_path()).predict(rgb, Kw)
+    x0 = network_states(simulated)
+    geo1, sim1, depth1 = geo, simulated, depth
+    if cfg.resim == "depth" and measured:
+        info["depth_range"] = "kept: the depth map was given (--depth), so H does not rescale it"
+    elif cfg.resim in ("full", "depth"):
+        # H corrects the range of the network's own depth (what it was trained on), not of the map the
+        # upright floor already changed; the rescaled map is then made upright again.
+        z0 = raw if raw is not None else depth
+        z_min, z_max = correct_depth_range(models, encoding, z0.z, z0.valid, x0)
+        info["depth_range_m"] = [round(z_min, 3), round(z_max, 3)]
+        z1 = rescale_depth(z0.z, z_min, z_max).astype(np.float32)
+        try:
+            # The floor is held upright again; H's range is the depth's own scale in the shot's scale rule.
+            geo_c = scene_geometry(z1, depth.valid, Kw, cfg.geometry, camera or cfg.camera,
+                                   g=cfg.physics.gravity, seed=cfg.seed, upright=upright, measured=False,
+                                   scale=cfg.geometry.scale,
+                                   camera_height=cfg.camera.height_or_default)
+            if geo_c.depth_z is not None:
+                z1 = geo_c.depth_z
+            sim1, _ = simulate(geo_c, cfg.ball, cfg.surface, launch, cfg.physics)
+            # The shot shows the corrected scene: occlusion and shadows use this depth too.
+            geo1 = geo_c
+            depth1 = replace(depth, z=z1,
+                             source=f"{depth.source}, range rescaled by H to [{z_min:.2f}, {z_max:.2f}] m")
+        except ShotError as exc:  # e.g. the rescaled scene now lies in front of the throw's start
+            info["depth_range"] = f"kept: the throw cannot run in the rescaled scene ({exc})"
+    if cfg.resim == "depth":
+        return sim1, geo1, depth1, info
+    rng = np.random.default_rng(cfg.seed)
+    x = update_trajectory(models, encoding, network_states(sim1), float(rng.standard_normal()))
+    x, moved = push_out_of_mesh(x, geo1.vertices, geo1.faces, cfg.ball.radius, geo1.floor)
+    info["pushed_out_m"] = round(float(moved.max()), 4)
+    excess = energy_excess_of(x, geo1.gravity)
+    rise = float(excess.sum())
+    info["energy_rise_J_per_kg"] = round(rise, 3)
+    if cfg.resim == "full" and rise > ENERGY_RISE_LIMIT:
+        # A ball cannot gain energy: past the point where G's correction starts to, it is not physical
+        # (a throw unlike those G was trained on, say). Keep the motion up to there and simulate on.
+        keep = physical_prefix(excess)
+        if keep < 3:
+            info["fallback"] = (f"G's correction gains {rise:.2f} J/kg of energy from its start: the simulation "
+                                "on H's corrected depth is kept")
+            return sim1, geo1, depth1, info
+        x = x[:keep]
+        info["fallback"] = (f"G's correction gains {rise:.2f} J/kg of energy (limit {ENERGY_RISE_LIMIT}): it is "
+                            f"kept to {(keep - 1) / HZ:.2f} s, where the gain starts, and simulated on from there")
+    corrected = corrected_trajectory(x, geo1.gravity, cfg.ball.radius, sim1.orientation[0], launch.spin)
+    if cfg.physics.duration > corrected.t[-1] + 1e-9:
+        rest = replace(cfg.physics, duration=cfg.physics.duration - float(corrected.t[-1]))
+        try:
+            tail, _ = simulate(geo1, cfg.ball, cfg.surface, continue_launch(corrected, launch.spin), rest)
+        except ShotError as exc:
+            if "fallback" not in info:
+                raise
+            info["fallback"] += f"; that failed ({exc}), so the simulation on H's corrected depth is kept"
+            return sim1, geo1, depth1, info
+        corrected = concat(corrected, tail)
+    return corrected, geo1, depth1, info

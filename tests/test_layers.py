@@ -1,0 +1,51 @@
+"""The house's floors: a stage never imports the data generator, the evaluation or the trainers,
+and a shot never loads them (they sit above the stages and reuse them)."""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from bouncecomp.depth.learned import weights_available
+from bouncecomp.resim.resimulate import models_available
+
+ABOVE = ("bouncecomp.synth", "bouncecomp.evaluate", "bouncecomp.depth.train", "bouncecomp.resim.train",
+         "bouncecomp.training", "bouncecomp.cli", "bouncecomp.batch")
+STAGES = ("bouncecomp.calibrate", "bouncecomp.depth", "bouncecomp.depth.learned", "bouncecomp.depth.net",
+          "bouncecomp.depth.prior", "bouncecomp.depth.file", "bouncecomp.geometry", "bouncecomp.physics",
+          "bouncecomp.resim.resimulate", "bouncecomp.render.ball", "bouncecomp.export", "bouncecomp.pipeline")
+
+
+def _loaded_after(code: str) -> list[str]:
+    """Run ``code`` in a fresh interpreter; the bouncecomp modules loaded by then."""
+    probe = code + "\nimport json, sys\nprint(json.dumps(sorted(m for m in sys.modules if m.startswith('bouncecomp'))))"
+    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=300, check=True)
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+@pytest.mark.parametrize("module", STAGES)
+def test_a_stage_module_imports_nothing_above_the_stages(module):
+    loaded = _loaded_after(f"import {module}")
+    assert not [m for m in loaded if m.startswith(ABOVE)], loaded
+
+
+@pytest.mark.skipif(not (weights_available() and models_available()), reason="the shipped networks are not here")
+def test_a_shot_with_the_learned_depth_and_the_full_method_loads_nothing_above_the_stages(tmp_path):
+    loaded = _loaded_after(f"""
+import cv2
+from bouncecomp.evaluate.boxrooms import render_box_room
+v = render_box_room(3, width=320, height=240)
+cv2.imwrite({str(tmp_path / 'room.png')!r}, v.rgb[..., ::-1])
+import sys
+for m in [m for m in sys.modules if m.startswith('bouncecomp')]:
+    del sys.modules[m]
+from bouncecomp.config import DepthSettings, ShotConfig
+from bouncecomp.pipeline import compose
+shot = compose({str(tmp_path / 'room.png')!r}, ShotConfig(depth=DepthSettings(backend="learned"), resim="full"),
+               render=False)
+assert shot.resim["mode"] == "full" and len(shot.frames)
+""")
+    assert "bouncecomp.resim.resimulate" in loaded and "bouncecomp.depth.net" in loaded
+    assert not [m for m in loaded if m.startswith(ABOVE)], loaded
