@@ -10,6 +10,7 @@ import inspect
 import json
 import logging
 import os
+import sys
 from dataclasses import replace
 from pathlib import Path
 from typing import Annotated, Optional
@@ -66,9 +67,12 @@ def _floats(value: Optional[str], n: int, flag: str) -> Optional[tuple]:
 
 
 def _setup_logging(quiet: bool) -> None:
-    handler = RichHandler(console=err, show_time=False, show_path=False, markup=False)
-    logging.basicConfig(level=logging.WARNING if quiet else logging.INFO, handlers=[handler],
-                        format="%(message)s", force=True)
+    if err.is_terminal:
+        handler: logging.Handler = RichHandler(console=err, show_time=False, show_path=False, markup=False)
+        fmt = "%(message)s"
+    else:  # a log file or a pipe: one record, one line (rich would wrap it at 80 columns)
+        handler, fmt = logging.StreamHandler(sys.stderr), "%(levelname)-8s %(message)s"
+    logging.basicConfig(level=logging.WARNING if quiet else logging.INFO, handlers=[handler], format=fmt, force=True)
 
 
 def _fail(exc: Exception) -> None:
@@ -212,7 +216,7 @@ def build_config(opts: dict, photo: Optional[Path]):
     cfg = update(cfg, resim=o["resim"], seed=o["seed"])
     if o["depth"] is not None and o["depth_backend"] is None:
         cfg = replace(cfg, depth=replace(cfg.depth, backend="file"))
-    _validate(cfg)
+    cfg.validate()
     return cfg, photo
 
 
@@ -229,10 +233,11 @@ def render_cmd(
 ) -> None:
     _setup_logging(quiet or as_json)
     with _boundary("nothing was written"):
-        from .export import write_shot
+        from .export import check_output_root, write_shot
         from .pipeline import compose
 
         cfg, photo = build_config(shot, photo)
+        check_output_root(out_dir)
 
         def on_stage(name: str, seconds: float) -> None:
             if not (quiet or as_json):
@@ -259,39 +264,6 @@ def render_cmd(
         out.print_json(json.dumps(summary))
     elif not quiet:
         err.print(f"[bold green]done[/] {len(result.frames)} frames -> {folder}/")
-
-
-def _validate(cfg) -> None:
-    """Range checks on flags, so a typo is a one-line error, not a strange shot."""
-    checks = [
-        (cfg.export.fps > 0 and cfg.export.fps <= 1000, f"--fps must be in (0, 1000], got {cfg.export.fps}"),
-        (0 < cfg.physics.duration <= 120, f"--duration must be in (0, 120] seconds, got {cfg.physics.duration}"),
-        (30 <= cfg.physics.substep_hz <= 10000, f"--substep-hz must be in [30, 10000], got {cfg.physics.substep_hz}"),
-        (cfg.export.start_frame >= 0, f"--start-frame must be >= 0, got {cfg.export.start_frame}"),
-        (cfg.geometry.max_triangles >= 100, f"--max-triangles must be >= 100, got {cfg.geometry.max_triangles}"),
-        (cfg.render.platform in ("auto", "egl", "osmesa"), f"--gl must be auto, egl or osmesa, got {cfg.render.platform!r}"),
-        (cfg.camera.focal_px is None or cfg.camera.focal_px > 0, "--focal-px must be positive"),
-        (cfg.camera.fov is None or 1 <= cfg.camera.fov <= 170, f"--fov must be in [1, 170] degrees, got {cfg.camera.fov}"),
-        (cfg.camera.pitch is None or -89 <= cfg.camera.pitch <= 89,
-         f"--pitch must be in [-89, 89] degrees, got {cfg.camera.pitch}"),
-        (cfg.camera.roll is None or -45 <= cfg.camera.roll <= 45,
-         f"--roll must be in [-45, 45] degrees, got {cfg.camera.roll}"),
-        (cfg.camera.camera_height is None or 0 < cfg.camera.camera_height <= 100,
-         "--camera-height must be in (0, 100] metres"),
-        (cfg.geometry.scale in ("network", "camera-height", "blend"),
-         f"--scale must be network, camera-height or blend, got {cfg.geometry.scale!r}"),
-        (1 <= cfg.render.samples <= 8, f"--samples must be in [1, 8], got {cfg.render.samples}"),
-        (0 <= cfg.render.shadow_softness <= 1, f"--shadow-softness must be in [0, 1], got {cfg.render.shadow_softness}"),
-        (cfg.render.light is None or -90 <= cfg.render.light[1] <= 90, "--light elevation must be in [-90, 90] degrees"),
-        (1 <= cfg.render.motion_blur <= 64, f"--motion-blur must be in [1, 64], got {cfg.render.motion_blur}"),
-        (0 < cfg.render.shutter <= 360, f"--shutter must be in (0, 360] degrees, got {cfg.render.shutter}"),
-        (cfg.export.bit_depth in (8, 16), f"--bit-depth must be 8 or 16, got {cfg.export.bit_depth}"),
-        (cfg.export.strobe_every >= 0, "strobe_every must be >= 0"),
-        (cfg.resim in ("off", "full", "traj", "depth"), f"--resim must be full, traj, depth or off, got {cfg.resim!r}"),
-    ]
-    for ok, message in checks:
-        if not ok:
-            raise InputError(message)
 
 
 @app.command("presets", help="List the ball and surface presets.")
@@ -607,6 +579,9 @@ def batch_cmd(
     try:
         # The photos come from INPUT; the placeholder only satisfies build_config's single-photo check.
         cfg, _ = build_config(shot, Path())
+        from .export import check_output_root
+
+        check_output_root(out_dir)
         runner = batch.make_executor(executor, workers, address)  # checks the flags before any photo is read
         plan = batch.plan_batch(inputs, variant_configs(cfg, shot["variants"]), out_dir,
                                 recursive=recursive, force=force)

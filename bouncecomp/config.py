@@ -374,6 +374,34 @@ class ShotConfig:
     def to_dict(self) -> dict:
         return _to_plain(dataclasses.asdict(self))
 
+    def validate(self) -> "ShotConfig":
+        """Every range, type and finiteness check of the shot, before any stage runs.
+
+        Raises InputError naming the flag and the shot.toml field (``--speed (throw.speed) must be ...``);
+        returns the config itself, so ``cfg = ShotConfig(...).validate()`` reads naturally.
+        """
+        for path, flag, test, what in _RULES:
+            value = self
+            for name in path.split("."):
+                value = getattr(value, name)
+            try:
+                ok = bool(test(value))
+            except TypeError:
+                ok = False
+            if not ok:
+                shown = f'"{value}"' if isinstance(value, str) else repr(value)
+                raise InputError(f"{flag} ({path}) must be {what}, got {shown}")
+        t = self.throw
+        if t.start_depth is not None and t.start_depth <= self.ball.radius:
+            raise InputError(f"--start-depth (throw.start_depth) must exceed the ball radius "
+                             f"({self.ball.radius:.3f} m), got {t.start_depth}")
+        if t.start_point is not None and t.start_point[2] <= self.ball.radius:
+            raise InputError(f"--start-point (throw.start_point) must be in front of the camera "
+                             f"(z > {self.ball.radius:.3f} m), got z = {t.start_point[2]}")
+        if t.direction is not None and not any(t.direction):
+            raise InputError("--direction (throw.direction) must not be zero")
+        return self
+
     @classmethod
     def from_dict(cls, data: dict, *, path: Path | None = None) -> "ShotConfig":
         """Build from a nested dict (a shot.toml), validating every section and field."""
@@ -392,7 +420,84 @@ class ShotConfig:
                 kwargs[name] = _section_from_dict(_section_types[name], value, name, where)
             else:
                 kwargs[name] = value
-        return cls(**kwargs)
+        try:
+            return cls(**kwargs).validate()
+        except PresetError:
+            raise
+        except InputError as exc:
+            raise PresetError(str(exc), path=where) from None
+
+
+def _num(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def _int(v) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+def _vec(n: int, optional: bool = True):
+    def test(v) -> bool:
+        return (optional and v is None) or (isinstance(v, (tuple, list)) and len(v) == n and all(_num(x) for x in v))
+    return test
+
+
+def _opt(test):
+    return lambda v: v is None or test(v)
+
+
+def _bool(v) -> bool:
+    return isinstance(v, bool)
+
+
+# (field, flag, test, what it must be). Speed and spin have sane upper bounds: a shot's ball is thrown,
+# not fired (50 m/s is a fast baseball pitch; 500 rad/s a hard-cut table-tennis ball).
+_RULES = (
+    ("throw.speed", "--speed", lambda v: _num(v) and 0 <= v <= 50, "a number of m/s in [0, 50]"),
+    ("throw.start_uv", "--start", _vec(2), "two finite pixel coordinates u,v"),
+    ("throw.start_depth", "--start-depth", _opt(lambda v: _num(v) and v <= 1000), "a finite depth in metres"),
+    ("throw.start_point", "--start-point", _vec(3), "three finite camera-space coordinates in metres"),
+    ("throw.aim_uv", "--aim", _vec(2), "two finite pixel coordinates u,v"),
+    ("throw.direction", "--direction", _vec(3), "three finite numbers"),
+    ("throw.spin", "--spin", lambda v: _vec(3, False)(v) and max(abs(x) for x in v) <= 500,
+     "three finite rad/s components, each within 500"),
+    ("physics.duration", "--duration", lambda v: _num(v) and 0 < v <= 120, "a number of seconds in (0, 120]"),
+    ("physics.substep_hz", "--substep-hz", lambda v: _num(v) and 30 <= v <= 10000, "a rate in [30, 10000] Hz"),
+    ("physics.gravity", "physics.gravity", lambda v: _num(v) and 0 <= v <= 100, "a number of m/s^2 in [0, 100]"),
+    ("physics.air_density", "physics.air_density", lambda v: _num(v) and 0 <= v <= 10, "a density in [0, 10] kg/m^3"),
+    ("export.fps", "--fps", lambda v: _num(v) and 0 < v <= 1000, "a rate in (0, 1000] frames per second"),
+    ("export.start_frame", "--start-frame", lambda v: _int(v) and 0 <= v <= 10 ** 8, "a whole number >= 0"),
+    ("export.bit_depth", "--bit-depth", lambda v: v in (8, 16) and _int(v), "8 or 16"),
+    ("export.strobe_every", "--strobe-every", lambda v: _int(v) and v >= 0, "a whole number >= 0"),
+    *((f"export.{k}", f"--{k}/--no-{k}", _bool, "true or false")
+      for k in ("video", "frames", "debug", "exr", "prores", "gif", "strobe")),
+    ("geometry.max_triangles", "--max-triangles", lambda v: _int(v) and 100 <= v <= 10 ** 7,
+     "a whole number in [100, 10000000]"),
+    ("geometry.discontinuity", "geometry.discontinuity", lambda v: _num(v) and v > 0, "a positive number"),
+    ("geometry.max_depth", "geometry.max_depth", lambda v: _num(v) and v > 0, "a positive number of metres"),
+    ("geometry.scale", "--scale", lambda v: v in ("network", "camera-height", "blend"),
+     "network, camera-height or blend"),
+    ("camera.fov", "--fov", _opt(lambda v: _num(v) and 1 <= v <= 170), "in [1, 170] degrees"),
+    ("camera.focal_px", "--focal-px", _opt(lambda v: _num(v) and v > 0), "a positive number of pixels"),
+    ("camera.pitch", "--pitch", _opt(lambda v: _num(v) and -89 <= v <= 89), "in [-89, 89] degrees"),
+    ("camera.roll", "--roll", _opt(lambda v: _num(v) and -45 <= v <= 45), "in [-45, 45] degrees"),
+    ("camera.camera_height", "--camera-height", _opt(lambda v: _num(v) and 0 < v <= 100), "in (0, 100] metres"),
+    ("camera.calibrate", "--calibrate/--no-calibrate", _bool, "true or false"),
+    ("depth.backend", "--depth-backend", lambda v: isinstance(v, str) and v != "", "a backend name"),
+    ("depth.path", "--depth", _opt(lambda v: isinstance(v, str)), "a path"),
+    ("depth.scale", "--depth-scale", lambda v: _num(v) and v > 0, "a positive number of metres per unit"),
+    ("depth.max_side", "depth.max_side", lambda v: _int(v) and 16 <= v <= 65536, "a whole number of pixels"),
+    ("render.platform", "--gl", lambda v: v in ("auto", "egl", "osmesa"), "auto, egl or osmesa"),
+    ("render.samples", "--samples", lambda v: _int(v) and 1 <= v <= 8, "a whole number in [1, 8]"),
+    ("render.shadow", "--shadow/--no-shadow", _bool, "true or false"),
+    ("render.shadow_softness", "--shadow-softness", lambda v: _num(v) and 0 <= v <= 1, "in [0, 1]"),
+    ("render.light", "--light", lambda v: _vec(2)(v) and (v is None or -90 <= v[1] <= 90),
+     "a finite azimuth,elevation with the elevation in [-90, 90] degrees"),
+    ("render.motion_blur", "--motion-blur", lambda v: _int(v) and 1 <= v <= 64, "a whole number in [1, 64]"),
+    ("render.shutter", "--shutter", lambda v: _num(v) and 0 < v <= 360, "in (0, 360] degrees"),
+    ("resim", "--resim", lambda v: v in ("off", "full", "traj", "depth"), "full, traj, depth or off"),
+    ("seed", "--seed", lambda v: _int(v) and 0 <= v < 2 ** 32, "a whole number in [0, 2^32)"),
+)
 
 
 def _to_plain(obj):

@@ -50,7 +50,7 @@ import numpy as np
 
 from . import __version__
 from .config import save_shot
-from .errors import BackendUnavailable, ShotError
+from .errors import BackendUnavailable, InputError, ShotError
 
 TRAJECTORY_FORMAT = 2
 """2: adds "outputs" (every file and sequence written, with its encoding)."""
@@ -549,6 +549,20 @@ def write_strobe(shot, path: Path) -> list[int]:
         shot.track()["uv"], every=shot.config.export.strobe_every)
     _write_png(path, image)
     return [int(i) for i in shown]
+
+
+def check_output_root(out_root: str | Path) -> None:
+    """Refuse, before any work, an output root that could not be created: a path through an existing
+    file, or under a folder this user cannot write. Nothing is created here."""
+    root = Path(out_root)
+    probe = root
+    while not probe.exists() and probe.parent != probe:
+        probe = probe.parent
+    if probe.exists() and not probe.is_dir():
+        where = "is a file" if probe == root else f"goes through the file {probe}"
+        raise InputError(f"the output folder {where}", path=root)
+    if probe.exists() and not os.access(probe, os.W_OK | os.X_OK):
+        raise InputError(f"cannot write under {probe}", path=root)
 
 
 def write_shot(shot, out_root: str | Path, *, name: str | None = None) -> Path:

@@ -97,6 +97,13 @@ class Shot:
         return composite_frame(self.photo.rgb, self.ball[i], shadow)
 
 
+def _check_throw_fits(cfg: ShotConfig, photo: Photo) -> None:
+    """What of the throw can be checked against the photo alone, before any depth is estimated."""
+    uv = cfg.throw.start_uv  # (an aim off the photo is fine: a throw towards something out of frame)
+    if uv is not None and not (0 <= uv[0] <= photo.width - 1 and 0 <= uv[1] <= photo.height - 1):
+        raise InputError(f"--start {uv[0]:.0f},{uv[1]:.0f} is outside the photo ({photo.width}x{photo.height})")
+
+
 def _throw_in_working_pixels(cfg: ShotConfig, scale: float):
     """Throw pixels are given in the full photo; the physics sees the processed copy."""
     t = cfg.throw
@@ -216,7 +223,7 @@ def compose(photo: str | Path | Photo, config: Optional[ShotConfig] = None, *,
     ``render=False`` stops after the trajectory (no ball frames), for callers that only
     need the motion.
     """
-    cfg = config or ShotConfig()
+    cfg = (config or ShotConfig()).validate()
     timings: dict[str, float] = {}
     notes: list[str] = []
 
@@ -229,6 +236,7 @@ def compose(photo: str | Path | Photo, config: Optional[ShotConfig] = None, *,
     if not isinstance(photo, Photo):
         photo = load_photo(photo)
     cfg = replace(cfg, photo=str(Path(photo.path).resolve()) if photo.path else cfg.photo)
+    _check_throw_fits(cfg, photo)
     notes += list(photo.notes)
     K = photo_intrinsics(photo.width, photo.height, photo.focal_35mm, cfg.camera)
     work, scale = working_copy(photo.rgb, cfg.depth.max_side)
