@@ -423,6 +423,79 @@ def scene_geometry(z: np.ndarray, valid: np.ndarray, K: Intrinsics, settings: Ge
     return SceneGeometry(verts, faces, gravity, floor, source, stride, z_fixed, tuple(notes))
 
 
+def closest_points(vertices: np.ndarray, faces: np.ndarray, points: np.ndarray
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The nearest point of a triangle mesh to each of a few query points, exactly, in float64.
+
+    (n, 3) vertices, (m, 3) faces, (k, 3) points -> ((k, 3) closest points, (k,) distances, (k,) face
+    indices). Made for a handful of points (the 30 states of a clip) against a whole scene mesh: the
+    nearest vertex bounds the distance, so only faces whose bounding box lies within that bound are
+    tested, with the closest-point-on-triangle regions of Ericson's Real-Time Collision Detection (5.1.5).
+    """
+    V = np.asarray(vertices, dtype=np.float64)
+    F = np.asarray(faces)
+    P = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    tri = V[F]
+    lo, hi = tri.min(axis=1), tri.max(axis=1)
+    # The nearest vertex bounds the distance (a few points against every vertex: a brute force is cheap).
+    bound = np.sqrt(np.min((np.einsum("ij,ij->i", V, V)[None, :] - 2 * P @ V.T
+                            + np.einsum("ij,ij->i", P, P)[:, None]), axis=1).clip(0)) + 1e-9
+    lo_c, hi_c = [np.ascontiguousarray(lo[:, k]) for k in range(3)], [np.ascontiguousarray(hi[:, k]) for k in range(3)]
+    out_c, out_d, out_f = np.empty_like(P), np.empty(len(P)), np.empty(len(P), dtype=np.int64)
+    for i, p in enumerate(P):
+        r = bound[i]
+        # Boxes that meet the cube around the bound, axis by axis (cheap 1-D tests on contiguous columns) ...
+        keep = (lo_c[0] <= p[0] + r) & (hi_c[0] >= p[0] - r)
+        for k in (1, 2):
+            keep &= (lo_c[k] <= p[k] + r) & (hi_c[k] >= p[k] - r)
+        cand = np.flatnonzero(keep)
+        # ... then those within the bound itself.
+        gap = np.maximum(np.maximum(lo[cand] - p, p - hi[cand]), 0.0)
+        cand = cand[np.einsum("ij,ij->i", gap, gap) <= r * r]
+        c = _closest_on_triangles(p, tri[cand])
+        d2 = np.einsum("ij,ij->i", c - p, c - p)
+        j = int(np.argmin(d2))
+        out_c[i], out_d[i], out_f[i] = c[j], math.sqrt(d2[j]), cand[j]
+    return out_c, out_d, out_f
+
+
+def _closest_on_triangles(p: np.ndarray, tri: np.ndarray) -> np.ndarray:
+    """(3,) point, (m, 3, 3) triangles -> (m, 3) the nearest point of each triangle to p."""
+    a, b, c = tri[:, 0], tri[:, 1], tri[:, 2]
+    ab, ac, ap = b - a, c - a, p - a
+    d1, d2 = np.einsum("ij,ij->i", ab, ap), np.einsum("ij,ij->i", ac, ap)
+    bp, cp = p - b, p - c
+    d3, d4 = np.einsum("ij,ij->i", ab, bp), np.einsum("ij,ij->i", ac, bp)
+    d5, d6 = np.einsum("ij,ij->i", ab, cp), np.einsum("ij,ij->i", ac, cp)
+    va, vb, vc = d3 * d6 - d5 * d4, d5 * d2 - d1 * d6, d1 * d4 - d3 * d2
+    with np.errstate(divide="ignore", invalid="ignore"):
+        # Inside the face: barycentric weights from the signed areas.
+        denom = va + vb + vc
+        v, w = vb / denom, vc / denom
+        out = a + ab * v[:, None] + ac * w[:, None]
+        # The three edge regions, then the three vertex regions (later wins, so vertices come last).
+        t_ab = d1 / (d1 - d3)
+        e = (vc <= 0) & (d1 >= 0) & (d3 <= 0)
+        out[e] = (a + ab * t_ab[:, None])[e]
+        t_ac = d2 / (d2 - d6)
+        e = (vb <= 0) & (d2 >= 0) & (d6 <= 0)
+        out[e] = (a + ac * t_ac[:, None])[e]
+        t_bc = (d4 - d3) / ((d4 - d3) + (d5 - d6))
+        e = (va <= 0) & ((d4 - d3) >= 0) & ((d5 - d6) >= 0)
+        out[e] = (b + (c - b) * t_bc[:, None])[e]
+    out[(d1 <= 0) & (d2 <= 0)] = a[(d1 <= 0) & (d2 <= 0)]
+    vb_ = (d3 >= 0) & (d4 <= d3)
+    out[vb_] = b[vb_]
+    vc_ = (d6 >= 0) & (d5 <= d6)
+    out[vc_] = c[vc_]
+    degenerate = ~np.isfinite(out).all(axis=1)  # zero-area triangles: the nearest of their corners
+    if degenerate.any():
+        corners = tri[degenerate]
+        k = np.argmin(np.linalg.norm(corners - p, axis=2), axis=1)
+        out[degenerate] = corners[np.arange(len(k)), k]
+    return out
+
+
 def write_ply(path: str | Path, geo: SceneGeometry) -> None:
     """The scene mesh as a binary PLY (opens in Blender, MeshLab, Nuke)."""
     import trimesh

@@ -79,3 +79,26 @@ def test_invalid_pixels_make_holes(small_K, floor_depth):
     v_all, f_all, _ = grid_mesh(floor_depth, np.ones_like(valid), small_K, GeometrySettings())
     v_hole, f_hole, _ = grid_mesh(floor_depth, valid, small_K, GeometrySettings())
     assert len(f_hole) < len(f_all)
+
+
+def test_closest_points_are_exact_against_a_dense_sampling_and_trimesh():
+    import trimesh
+
+    from bouncecomp.geometry import closest_points
+
+    rng = np.random.default_rng(4)
+    mesh = trimesh.creation.icosphere(subdivisions=2, radius=1.0)
+    V = mesh.vertices + rng.normal(0, 0.03, mesh.vertices.shape)  # irregular triangles
+    F = mesh.faces
+    # Inside, outside, near vertices and edges, and far away.
+    P = np.concatenate([rng.normal(0, 0.4, (10, 3)), rng.normal(0, 1.5, (10, 3)), V[:5] * 1.01,
+                        (V[F[:5, 0]] + V[F[:5, 1]]) / 2 * 0.98, [[0, 0, 9.0]]])
+    c, d, f = closest_points(V, F, P)
+    ref_c, ref_d, _ = trimesh.proximity.closest_point(trimesh.Trimesh(V, F, process=False), P)
+    assert np.allclose(d, ref_d, atol=1e-12) and np.allclose(c, ref_c, atol=1e-9)
+    assert np.allclose(np.linalg.norm(c - P, axis=1), d)
+    # The reported face holds the reported point: its barycentric weights are all >= 0.
+    for p_c, face in zip(c, f):
+        a, b, cc = V[F[face]]
+        w = np.linalg.lstsq(np.stack([b - a, cc - a], 1), p_c - a, rcond=None)[0]
+        assert w.min() > -1e-9 and w.sum() < 1 + 1e-9

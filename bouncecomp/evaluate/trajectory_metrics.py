@@ -261,12 +261,11 @@ def surface_clearance(x: Any, vertices: Any = None, faces: Any = None, floor: An
     ok = np.all(np.isfinite(p), axis=1)
     out = np.full(len(p), np.inf)
     if vertices is not None and faces is not None and len(faces) and ok.any():
-        import trimesh
+        from ..geometry import closest_points
 
         V = np.asarray(vertices, dtype=np.float64)
         F = np.asarray(faces, dtype=np.int64)
-        mesh = trimesh.Trimesh(V, F, process=False, validate=False)
-        closest, dist, tri = trimesh.proximity.closest_point(mesh, p[ok])
+        closest, dist, tri = closest_points(V, F, p[ok])
         n = np.cross(V[F[tri, 1]] - V[F[tri, 0]], V[F[tri, 2]] - V[F[tri, 0]])
         side = np.einsum("ij,ij->i", p[ok] - closest, n)
         out[ok] = np.where(side < 0, -dist, dist)

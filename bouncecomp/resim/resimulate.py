@@ -168,12 +168,13 @@ def push_out_of_mesh(pos: np.ndarray, vertices: np.ndarray, faces: np.ndarray, r
 
     Returns the corrected (n, 3) positions and the (n,) distance each was moved (metres).
     """
-    import trimesh
+    from ..geometry import closest_points
 
-    mesh = trimesh.Trimesh(vertices, faces, process=False)
-    out = pos.copy()
-    closest, dist, tri = trimesh.proximity.closest_point(mesh, out)
-    normals = mesh.face_normals[tri]
+    out = np.array(pos, dtype=np.float64)
+    closest, dist, tri = closest_points(vertices, faces, out)
+    corners = np.asarray(vertices, dtype=np.float64)[np.asarray(faces)[tri]]
+    normals = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
+    normals /= np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-300)
     # Penetration: nearer than the radius to the surface, or on its far side.
     side = np.einsum("ij,ij->i", out - closest, normals)
     depth = np.where(side >= 0, radius - dist, radius + dist)
