@@ -16,9 +16,8 @@ from dataclasses import asdict, dataclass
 import torch
 from torch import nn
 
-T = 30
-"""States per trajectory: 1.5 s at 20 Hz."""
-HZ = 20.0
+from .clip import HZ, T, rescale_depth  # noqa: F401  (part of this module's interface)
+
 DEPTH_STATS = 18
 """Length of the depth-map encoding: 16 quantiles of log depth, log min and log max."""
 
@@ -176,9 +175,3 @@ def energy_rise(x: torch.Tensor, gravity: torch.Tensor, hz: float = HZ, tol: flo
 def l2_weight(epoch: int) -> float:
     """The paper's schedule: the L2 term falls by 0.5% of its start value per epoch, zero from epoch 200."""
     return max(0.0, 1.0 - 0.005 * epoch)
-
-
-def rescale_depth(z0, z_min: float, z_max: float):
-    """Map Z0's own [min, max] linearly onto [z_min, z_max] (the paper's depth calibration update)."""
-    lo, hi = float(z0.min()), float(z0.max())
-    return z_min + (z0 - lo) * ((z_max - z_min) / max(hi - lo, 1e-6))

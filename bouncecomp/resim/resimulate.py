@@ -23,10 +23,11 @@ from ..depth.base import DepthMap
 from ..errors import BackendUnavailable, ShotError
 from ..geometry import SceneGeometry, Upright
 from ..trajectory import Trajectory
-from .nets import HZ, T, DepthCorrection, ResimConfig, TrajectoryUpdate, depth_statistics, rescale_depth
+from .clip import HZ, T, rescale_depth
 
 if TYPE_CHECKING:
     from ..physics import Launch
+    from .nets import DepthCorrection, ResimConfig, TrajectoryUpdate
 
 MODES = ("full", "traj", "depth", "off")
 ENERGY_RISE_LIMIT = 0.25
@@ -54,6 +55,8 @@ def load_models(folder: Optional[str] = None) -> ResimModels:
         raise BackendUnavailable("the re-simulation networks",
                                  f"their weights ({', '.join(NAMES.values())}) are not in {root}; use --resim off")
     card = json.loads((root / "resim.json").read_text())
+    from .nets import DepthCorrection, ResimConfig, TrajectoryUpdate
+
     cfg = ResimConfig(**card["config"])
     G, H = TrajectoryUpdate(cfg), DepthCorrection(cfg)
     G.load_state_dict(weights.load_safetensors(root / NAMES["G"]))
@@ -84,6 +87,8 @@ def _correct_depth_range(models, encoding, z0, valid, x0):
     import torch
 
     zs = torch.as_tensor(z0[valid].astype(np.float32)[None])
+    from .nets import depth_statistics
+
     stats = depth_statistics(zs)
     img = torch.as_tensor(encoding[None].astype(np.float32))
     x = torch.as_tensor(x0[None].astype(np.float32))
@@ -211,12 +216,6 @@ def continue_launch(traj: Trajectory, spin: np.ndarray):
     return Launch(traj.position[-1].copy(), v, np.asarray(spin, float))
 
 
-__all__ = ["ENERGY_RISE_LIMIT", "MODES", "ResimModels", "bounce_states", "concat", "continue_launch",
-           "correct_depth_range", "corrected_trajectory", "energy_excess_of", "load_models", "models_available",
-           "network_states", "physical_prefix", "push_out_of_mesh", "rescale_depth", "rolling_orientation",
-           "update_trajectory"]
-
-
 def resimulate(cfg: ShotConfig, rgb: np.ndarray, Kw: Intrinsics, depth: DepthMap, geo: SceneGeometry,
                launch: Launch, simulated: Trajectory, *, raw: Optional[DepthMap] = None,
                upright: Optional[Upright] = None, camera: Optional[CameraSettings] = None):
@@ -311,3 +310,9 @@ def resimulate(cfg: ShotConfig, rgb: np.ndarray, Kw: Intrinsics, depth: DepthMap
             return sim1, geo1, depth1, info
         corrected = concat(corrected, tail)
     return corrected, geo1, depth1, info
+
+
+__all__ = ["ENERGY_RISE_LIMIT", "MODES", "ResimModels", "bounce_states", "concat", "continue_launch",
+           "correct_depth_range", "corrected_trajectory", "energy_excess_of", "load_models", "models_available",
+           "network_states", "physical_prefix", "push_out_of_mesh", "rescale_depth", "rolling_orientation",
+           "resimulate", "update_trajectory"]
