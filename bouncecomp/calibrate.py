@@ -50,7 +50,8 @@ INLIER_SINE = math.sin(math.radians(1.5))
 FOV_GRID_DEG = tuple(range(36, 112, 12))
 """Horizontal fields of view tried when the focal length is unknown."""
 MAX_VERTICAL_TILT_DEG = 60.0
-"""The room's vertical must lie within this angle of the image's vertical axis (the camera is not pointed at the floor)."""
+"""The room's vertical must lie within this angle of the image's vertical axis (the camera is not
+pointed at the floor)."""
 USABLE_CONFIDENCE = 0.5
 """Below this the lines are not trusted for gravity: the shot behaves as without calibration."""
 FOCAL_MAX_REL_SIGMA = 0.015
@@ -318,7 +319,8 @@ def _with_note(c: Calibration, note: str) -> Calibration:
     return replace(c, note=note)
 
 
-def horizon(c: Calibration, width: int, height: int, focal_px: float) -> Optional[tuple[tuple[float, float], tuple[float, float]]]:
+def horizon(c: Calibration, width: int, height: int,
+            focal_px: float) -> Optional[tuple[tuple[float, float], tuple[float, float]]]:
     """The horizon's end points at the image's left and right edges (pixels), or None if it is vertical."""
     cx, cy = (width - 1) / 2.0, (height - 1) / 2.0
     d = c.down

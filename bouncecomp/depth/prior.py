@@ -97,8 +97,9 @@ class PriorDepth:
         if (K.height, K.width) != (height, width):
             raise ValueError(f"intrinsics are {K.width}x{K.height} but the photo is {width}x{height}")
         z, _ = layout_depth(K, camera.height_or_default, camera.pitch_or_level)
-        source = (f"prior(camera_height={camera.height_or_default:g}m, pitch={camera.pitch_or_level:g}deg; assumed box room "
-                  f"{2 * SIDE_WALL_DISTANCE:g}m wide, {ROOM_HEIGHT:g}m high, back wall {BACK_WALL_DISTANCE:g}m ahead)")
+        source = (f"prior(camera_height={camera.height_or_default:g}m, pitch={camera.pitch_or_level:g}deg; "
+                  f"assumed box room {2 * SIDE_WALL_DISTANCE:g}m wide, {ROOM_HEIGHT:g}m high, "
+                  f"back wall {BACK_WALL_DISTANCE:g}m ahead)")
         return DepthMap(z=z, valid=np.ones(z.shape, bool), kind="metric", source=source)
 
 

@@ -20,7 +20,7 @@ import torch
 import torch.nn.functional as F
 
 from ..errors import InputError
-from .net import CANONICAL_FX_NORM, DepthNet, DepthNetConfig, load_weights, parameter_count, save_weights
+from .net import CANONICAL_FX_NORM, DepthNet, DepthNetConfig, load_weights, save_weights
 
 log = logging.getLogger("bouncecomp")
 
