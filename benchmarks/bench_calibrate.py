@@ -12,23 +12,18 @@ from __future__ import annotations
 import argparse
 import statistics
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
+from timing import call_times
 
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
 
 def timed(fn, runs: int) -> float:
-    fn()
-    out = []
-    for _ in range(runs):
-        t0 = time.perf_counter()
-        fn()
-        out.append(time.perf_counter() - t0)
-    return statistics.median(out) * 1000
+    """Median milliseconds of ``runs`` warm calls."""
+    return statistics.median(call_times(fn, runs)) * 1000
 
 
 def main() -> None:

@@ -36,7 +36,7 @@ rises to the right of the photo.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Optional
 
 import numpy as np
@@ -314,8 +314,6 @@ def calibrate(rgb: np.ndarray, focal_px: Optional[float] = None, *, seed: int = 
 
 
 def _with_note(c: Calibration, note: str) -> Calibration:
-    from dataclasses import replace
-
     return replace(c, note=note)
 
 

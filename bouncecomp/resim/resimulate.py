@@ -21,12 +21,12 @@ from ..camera import Intrinsics
 from ..config import CameraSettings, ShotConfig
 from ..depth.base import DepthMap
 from ..errors import BackendUnavailable, ShotError
-from ..geometry import SceneGeometry, Upright
+from ..geometry import SceneGeometry, Upright, scene_geometry
+from ..physics import Launch, simulate
 from ..trajectory import Trajectory
 from .clip import HZ, T, rescale_depth
 
 if TYPE_CHECKING:
-    from ..physics import Launch
     from .nets import DepthCorrection, ResimConfig, TrajectoryUpdate
 
 MODES = ("full", "traj", "depth", "off")
@@ -210,8 +210,6 @@ def concat(a: Trajectory, b: Trajectory) -> Trajectory:
 
 def continue_launch(traj: Trajectory, spin: np.ndarray):
     """The state at the end of ``traj`` as a Launch (for re-simulating on past 1.5 s)."""
-    from ..physics import Launch
-
     v = (traj.position[-1] - traj.position[-2]) / (traj.t[-1] - traj.t[-2])
     return Launch(traj.position[-1].copy(), v, np.asarray(spin, float))
 
@@ -235,8 +233,6 @@ def resimulate(cfg: ShotConfig, rgb: np.ndarray, Kw: Intrinsics, depth: DepthMap
     it lives in (the corrected ones, when H ran) and a record of what changed.
     """
     from ..depth.learned import LearnedDepth, weights_available, weights_path
-    from ..geometry import scene_geometry
-    from ..physics import simulate
 
     info: dict = {"mode": cfg.resim}
     # A depth map given with --depth is a measurement (a sensor, a render, a hand-made map): the method
