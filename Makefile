@@ -4,7 +4,7 @@ PY      ?= python3
 VENV    := .venv
 VPY     := $(VENV)/bin/python
 STAMP   := $(VENV)/.bouncecomp-installed
-DEBS    := libegl1 libgl1-mesa-dri libosmesa6 libusb-1.0-0 libgomp1
+DEBS    := libegl1 libgl1-mesa-dri libosmesa6 libgomp1
 TEST_DEBS := chromium
 PYTEST_ARGS ?=
 

@@ -1,5 +1,6 @@
 """The re-simulation's push-out on a 1280x720 scene mesh: ``geometry.closest_points`` against
-trimesh's proximity query, the one it replaced.
+trimesh's proximity query, the one it replaced, and open3d's RaycastingScene when open3d is installed
+(``.venv/bin/pip install open3d``; the product does not depend on it).
 
     .venv/bin/python benchmarks/bench_pushout.py [--runs 5]
 
@@ -28,7 +29,15 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=int, default=5)
     args = ap.parse_args()
+    import time
+
     import trimesh
+    try:
+        t = time.perf_counter()
+        import open3d as o3d
+        print(f"import open3d: {time.perf_counter() - t:.2f} s (once a process)")
+    except ImportError:
+        o3d = None
 
     from bouncecomp.config import GeometrySettings
     from bouncecomp.evaluate.boxrooms import render_box_room
@@ -45,8 +54,16 @@ def main() -> None:
 
         t_old, t_new = best_ms(with_trimesh, args.runs), best_ms(lambda: closest_points(V, F, P), args.runs)
         diff = np.abs(with_trimesh()[1] - closest_points(V, F, P)[1]).max()
-        print(f"room {seed}: {len(F)} triangles, trimesh {t_old:.0f} ms, closest_points {t_new:.0f} ms "
-              f"({t_old / t_new:.1f}x), largest distance difference {diff:.1e} m")
+        line = (f"room {seed}: {len(F)} triangles, trimesh {t_old:.0f} ms, closest_points {t_new:.0f} ms "
+                f"({t_old / t_new:.1f}x), largest distance difference {diff:.1e} m")
+        if o3d is not None:
+            def with_open3d():
+                scene = o3d.t.geometry.RaycastingScene()
+                scene.add_triangles(o3d.core.Tensor(V.astype(np.float32)), o3d.core.Tensor(F.astype(np.uint32)))
+                return scene.compute_closest_points(o3d.core.Tensor(P.astype(np.float32)))["points"].numpy()
+
+            line += f"; open3d RaycastingScene {best_ms(with_open3d, args.runs):.0f} ms (scene built per call)"
+        print(line)
 
 
 if __name__ == "__main__":
