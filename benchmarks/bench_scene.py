@@ -16,7 +16,8 @@ two fixed throws (0.6 and 2.5 m/s) simulated on the estimated scene against the 
 true depth. Methods: ``learned, before`` is the shot without the photo's lines (--no-calibrate, the
 behaviour before the lines); ``learned`` the default now (the lines, scale blend); ``learned, network
 scale`` and ``learned, camera-height`` the other scale rules (1.5 m), each with --resim off;
-``learned, full`` the default with the full re-simulation (and with the network's scale); ``prior``
+``learned, full`` the default with the full re-simulation (and with the network's scale), and its two
+halves, ``depth`` (H's rescale only) and ``traj`` (G on the plain simulation only); ``prior``
 the box layout (with the lines' pitch and roll).
 """
 from __future__ import annotations
@@ -44,6 +45,8 @@ METHODS = {
     "learned, camera-height": dict(backend="learned", resim="off", scale="camera-height"),
     "learned, full": dict(backend="learned", resim="full"),
     "learned, full, network scale": dict(backend="learned", resim="full", scale="network"),
+    "learned, depth (H only)": dict(backend="learned", resim="depth"),
+    "learned, traj (G only)": dict(backend="learned", resim="traj"),
     "prior": dict(backend="prior", resim="off"),
 }
 

@@ -117,6 +117,28 @@ def test_rescale_depth_maps_the_range():
     assert z.min() == pytest.approx(2.0) and z.max() == pytest.approx(10.0)
 
 
+def test_rescale_by_scale_keeps_a_plane_planar_where_the_affine_update_bends_it():
+    from bouncecomp.camera import Intrinsics, unproject_depth
+    from bouncecomp.resim.clip import rescale_depth_by_scale
+
+    K = Intrinsics(100.0, 100.0, 32.0, 24.0, 64, 48, "test")
+    v, u = np.mgrid[0:48, 0:64]
+    n, d = np.array([0.0, 0.8, 0.6]), 1.2  # a floor: n . p = d, seen from above and in front
+    ray_dot = (n[0] * (u - K.cx) / K.fx + n[1] * (v - K.cy) / K.fy + n[2])
+    z0 = (d / ray_dot).astype(np.float64)
+    lo, hi = z0.min(), z0.max()
+    assert rescale_depth_by_scale(z0, 2 * lo, 2 * hi) == pytest.approx(2 * z0)  # a range that is a scale
+
+    def plane_residual(z):
+        p = unproject_depth(z, K).reshape(-1, 3)
+        c = p - p.mean(0)
+        return np.linalg.svd(c, compute_uv=False)[-1] / np.sqrt(len(c))
+
+    target = (1.5 * lo + 0.3, 1.5 * hi + 0.3)  # not a pure scale of Z0's range
+    assert plane_residual(rescale_depth_by_scale(z0, *target)) < 1e-9
+    assert plane_residual(rescale_depth(z0, *target)) > 1e-3
+
+
 def test_tiny_training_lowers_g_l2_and_h_loss_and_resumes(tmp_path):
     torch.set_num_threads(2)
     data, val = _data(256, 0), _data(128, 1)

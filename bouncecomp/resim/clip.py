@@ -11,3 +11,14 @@ def rescale_depth(z0, z_min: float, z_max: float):
     """Map Z0's own [min, max] linearly onto [z_min, z_max] (the paper's depth calibration update)."""
     lo, hi = float(z0.min()), float(z0.max())
     return z_min + (z0 - lo) * ((z_max - z_min) / max(hi - lo, 1e-6))
+
+
+def rescale_depth_by_scale(z0, z_min: float, z_max: float):
+    """Z0 times the one factor that best maps its [min, max] onto [z_min, z_max] (least squares).
+
+    The paper's update is affine, z_min + k (Z0 - min): unless z_min = k min, that adds a constant to
+    the depth, which bends every plane of the scene (a wall becomes a curved sheet). A shot whose floor
+    is held upright to the photo's lines keeps its planes, so there H's range is read as a scale only.
+    """
+    lo, hi = float(z0.min()), float(z0.max())
+    return z0 * ((lo * z_min + hi * z_max) / max(lo * lo + hi * hi, 1e-12))

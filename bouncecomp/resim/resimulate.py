@@ -24,7 +24,7 @@ from ..errors import BackendUnavailable, ShotError
 from ..geometry import SceneGeometry, Upright, scene_geometry
 from ..physics import Launch, simulate
 from ..trajectory import Trajectory
-from .clip import HZ, T, rescale_depth
+from .clip import HZ, T, rescale_depth, rescale_depth_by_scale
 
 if TYPE_CHECKING:
     from .nets import DepthCorrection, ResimConfig, TrajectoryUpdate
@@ -254,11 +254,13 @@ def resimulate(cfg: ShotConfig, rgb: np.ndarray, Kw: Intrinsics, depth: DepthMap
         info["depth_range"] = "kept: the depth map was given (--depth), so H does not rescale it"
     elif cfg.resim in ("full", "depth"):
         # H corrects the range of the network's own depth (what it was trained on), not of the map the
-        # upright floor already changed; the rescaled map is then made upright again.
+        # upright floor already changed; the rescaled map is then made upright again. With the floor
+        # held upright, the range is applied as a scale, which keeps the scene's planes planar.
         z0 = raw if raw is not None else depth
         z_min, z_max = correct_depth_range(models, encoding, z0.z, z0.valid, x0)
         info["depth_range_m"] = [round(z_min, 3), round(z_max, 3)]
-        z1 = rescale_depth(z0.z, z_min, z_max).astype(np.float32)
+        rescale = rescale_depth_by_scale if geo.gravity_source in ("lines", "user") else rescale_depth
+        z1 = rescale(z0.z, z_min, z_max).astype(np.float32)
         try:
             # The floor is held upright again; H's range is the depth's own scale in the shot's scale rule.
             geo_c = scene_geometry(z1, depth.valid, Kw, cfg.geometry, camera or cfg.camera,
@@ -310,5 +312,6 @@ def resimulate(cfg: ShotConfig, rgb: np.ndarray, Kw: Intrinsics, depth: DepthMap
 
 __all__ = ["ENERGY_RISE_LIMIT", "MODES", "ResimModels", "bounce_states", "concat", "continue_launch",
            "correct_depth_range", "corrected_trajectory", "energy_excess_of", "load_models", "models_available",
-           "network_states", "physical_prefix", "push_out_of_mesh", "rescale_depth", "rolling_orientation",
+           "network_states", "physical_prefix", "push_out_of_mesh", "rescale_depth", "rescale_depth_by_scale",
+           "rolling_orientation",
            "resimulate", "update_trajectory"]
