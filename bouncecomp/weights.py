@@ -16,7 +16,7 @@ from typing import Any
 from .config import models_dir
 from .errors import InputError
 
-__all__ = ["card_path", "load_safetensors", "models_dir", "read_card", "save_safetensors"]
+__all__ = ["card_path", "load_safetensors", "models_dir", "read_card", "save_safetensors", "write_card"]
 
 
 def load_safetensors(path: str | Path) -> dict:
@@ -53,15 +53,16 @@ def save_safetensors(tensors: Mapping[str, Any], path: str | Path, metadata: Map
     return path
 
 
-def card_path(name: str) -> Path:
-    """``models/<name>.json`` for a weights name with or without ``.safetensors``."""
+def card_path(name: str, folder: str | Path | None = None) -> Path:
+    """``<folder>/<name>.json`` (``folder`` defaults to ``models/``) for a weights name with or without
+    ``.safetensors``."""
     stem = name.removesuffix(".safetensors")
-    return models_dir() / f"{stem}.json"
+    return Path(folder if folder is not None else models_dir()) / f"{stem}.json"
 
 
-def read_card(name: str) -> dict:
-    """The JSON card of shipped weights ``name`` (e.g. ``depth_net``) as a dict."""
-    path = card_path(name)
+def read_card(name: str, folder: str | Path | None = None) -> dict:
+    """The JSON card of weights ``name`` (e.g. ``depth_net``) in ``folder`` (default ``models/``) as a dict."""
+    path = card_path(name, folder)
     try:
         text = path.read_text(encoding="utf-8")
     except FileNotFoundError:
@@ -75,6 +76,17 @@ def read_card(name: str) -> dict:
     if not isinstance(card, dict):
         raise InputError("model card must be a JSON object", path=path)
     return card
+
+
+def write_card(card: Mapping[str, Any], name: str, folder: str | Path) -> Path:
+    """Write ``card`` as ``<folder>/<name>.json`` (indented JSON), renamed into place like the weights;
+    returns the path."""
+    path = card_path(name, folder)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(card, indent=2) + "\n", encoding="utf-8")
+    os.replace(tmp, path)
+    return path
 
 
 def fingerprint(path: str | Path) -> str:

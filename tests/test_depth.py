@@ -519,6 +519,10 @@ def test_safetensors_round_trip_and_card(tmp_path, monkeypatch):
     (tmp_path / "broken.json").write_text("{nope")
     with pytest.raises(InputError, match="not valid JSON"):
         weights.read_card("broken")
+    # A card beside weights in another folder: written next to them, read back from there.
+    card = weights.write_card({"epochs": 4}, path.name, path.parent)
+    assert card == tmp_path / "sub" / "net.json" and not list(card.parent.glob("*.tmp"))
+    assert weights.read_card(path.name, path.parent) == {"epochs": 4}
     with pytest.raises(InputError, match="weights file not found"):
         weights.load_safetensors(tmp_path / "missing.safetensors")
     (tmp_path / "garbage.safetensors").write_bytes(b"\xff" * 32)

@@ -46,6 +46,7 @@ def tiny_world(tmp_path_factory, gl):
 
 
 def test_train_resim_writes_weights_the_pipeline_loads(tiny_world):
+    from bouncecomp import weights
     from bouncecomp.resim import resimulate
     from bouncecomp.resim.nets import DEPTH_STATS, T
     from bouncecomp.resim.train import resim_split
@@ -53,7 +54,7 @@ def test_train_resim_writes_weights_the_pipeline_loads(tiny_world):
     split = resim_split([tiny_world["data"]], "train")
     assert split.image.shape[1] == 32 and split.x0.shape[1:] == (T, 3) and split.depth_stats.shape[1] == DEPTH_STATS
     assert (split.z_range[:, 0] < split.z_range[:, 1]).all()
-    card = json.loads((tiny_world["models"] / "resim.json").read_text())
+    card = weights.read_card("resim", tiny_world["models"])
     assert card["reproduce"].startswith("bouncecomp train resim --data") and card["training"]["epochs_run"] == 3
     assert card["config"]["image_size"] == 32
     for name in ("G", "H", "regression2d", "regression3d"):

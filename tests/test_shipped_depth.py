@@ -2,7 +2,6 @@
 card's numbers are the ones measured here."""
 from __future__ import annotations
 
-import json
 
 import numpy as np
 import pytest
@@ -35,7 +34,7 @@ def test_a_1x1_photo_is_a_clear_error(learned):
 
 
 def test_the_card_says_how_it_was_made():
-    card = json.loads((weights.models_dir() / "depth_net.json").read_text())
+    card = weights.read_card("depth_net")
     for key in ("data", "training", "final", "metrics", "reproduce", "licence", "net_config"):
         assert key in card
     assert card["reproduce"].startswith("bouncecomp train depth")
@@ -48,7 +47,7 @@ def test_real_nyu_numbers_match_the_card():
 
     frames = nyu_frames(real_nyu_dir())
     ours, prior = evaluate_backend("learned", frames), evaluate_backend("prior", frames)
-    card = json.loads((weights.models_dir() / "depth_net.json").read_text())["metrics"]["nyu_real"]
+    card = weights.read_card("depth_net")["metrics"]["nyu_real"]
     for kind in ("unscaled", "median_scaled"):
         for metric in ("absrel", "rmse", "delta1"):
             assert ours[kind][metric] == pytest.approx(card["learned"][kind][metric], abs=2e-3)

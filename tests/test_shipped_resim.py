@@ -2,7 +2,6 @@
 brings held-out throws closer to the truth than plain simulation on estimated depth."""
 from __future__ import annotations
 
-import json
 
 import numpy as np
 import pytest
@@ -40,7 +39,7 @@ def test_shipped_networks_give_finite_outputs_of_the_right_shapes(models):
 
 
 def test_the_card_says_how_they_were_made():
-    card = json.loads((weights.models_dir() / "resim.json").read_text())
+    card = weights.read_card("resim")
     for key in ("data", "training", "final", "validation", "reproduce", "licence", "config"):
         assert key in card
     assert card["reproduce"].startswith("bouncecomp train resim")
@@ -111,6 +110,6 @@ def test_full_and_off_differ_and_seeds_decide_the_variant(held_out, models, tmp_
 
 def test_they_were_trained_on_the_encoding_of_the_depth_network_that_ships():
     """G and H read the depth network's pooled features: retraining one without the other breaks them."""
-    card = json.loads((weights.models_dir() / "resim.json").read_text())
+    card = weights.read_card("resim")
     shipped = weights.fingerprint(weights.models_dir() / "depth_net.safetensors")
     assert card["data"] and all(d["annotation"] == shipped for d in card["data"])

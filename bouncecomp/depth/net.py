@@ -17,7 +17,6 @@ the photo's own intrinsics.
 """
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -188,7 +187,7 @@ def save_weights(net: DepthNet, path: str | Path, card: dict) -> Path:
     path = Path(path)
     card = dict(card, net_config=net.cfg.to_dict(), parameters=parameter_count(net))
     weights.save_safetensors(net.state_dict(), path, metadata={"net_config": net.cfg.to_dict()})
-    path.with_suffix(".json").write_text(json.dumps(card, indent=2) + "\n")
+    weights.write_card(card, path.name, path.parent)
     return path
 
 
@@ -196,11 +195,12 @@ def load_weights(path: str | Path) -> DepthNet:
     """Rebuild a DepthNet from safetensors weights and their card."""
     path = Path(path)
     tensors = weights.load_safetensors(path)
-    card_file = path.with_suffix(".json")
+    card = weights.read_card(path.name, path.parent)
     try:
-        cfg = DepthNetConfig.from_dict(json.loads(card_file.read_text())["net_config"])
-    except (OSError, KeyError, ValueError, TypeError) as exc:
-        raise InputError(f"model card missing or without net_config ({exc})", path=card_file) from None
+        cfg = DepthNetConfig.from_dict(card["net_config"])
+    except (KeyError, ValueError, TypeError) as exc:
+        raise InputError(f"model card without a usable net_config ({exc})",
+                         path=weights.card_path(path.name, path.parent)) from None
     net = DepthNet(cfg)
     net.load_state_dict(tensors)
     net.eval()

@@ -19,6 +19,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from .. import weights
 from ..errors import InputError
 from .net import CANONICAL_FX_NORM, DepthNet, DepthNetConfig, load_weights, save_weights
 
@@ -335,7 +336,7 @@ def train_from_dataset(data_dir: str | Path | list, *, work_dir: str | Path, out
     manifests = [load_manifest(f) for f in folders]
     tr, va = dataset_split(folders, "train"), dataset_split(folders, "val")
     net, history = train(tr, va, work_dir, settings, init=init, on_epoch=on_epoch)
-    init_card = None if init is None else json.loads(Path(init).with_suffix(".json").read_text())
+    init_card = None if init is None else weights.read_card(Path(init).name, Path(init).parent)
     net = net.cpu().eval()
     del tr, va
     test_metrics = {}

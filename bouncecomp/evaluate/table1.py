@@ -431,8 +431,7 @@ def _load_regressions() -> dict:
     from ..resim.nets import Regression, ResimConfig
 
     root = weights.models_dir()
-    card = json.loads((root / "resim.json").read_text())
-    cfg = ResimConfig(**card["config"])
+    cfg = ResimConfig(**weights.read_card("resim")["config"])
     nets = {}
     for name, dims in (("regression2d", 2), ("regression3d", 3)):
         path = root / f"resim_{name}.safetensors"

@@ -7,7 +7,6 @@ The networks see 1.5 s at 20 Hz; a longer clip is corrected for its first
 """
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import dataclass, replace
 from functools import lru_cache
@@ -54,7 +53,7 @@ def load_models(folder: Optional[str] = None) -> ResimModels:
     if not all((root / n).is_file() for n in NAMES.values()):
         raise BackendUnavailable("the re-simulation networks",
                                  f"their weights ({', '.join(NAMES.values())}) are not in {root}; use --resim off")
-    card = json.loads((root / "resim.json").read_text())
+    card = weights.read_card("resim", root)
     from .nets import DepthCorrection, ResimConfig, TrajectoryUpdate
 
     cfg = ResimConfig(**card["config"])

@@ -289,7 +289,7 @@ def save_nets(nets: dict, folder: str | Path, card: dict, cfg: ResimConfig) -> l
             continue  # the discriminator is only needed for training
         paths.append(weights.save_safetensors(net.state_dict(), folder / f"resim_{name}.safetensors",
                                               metadata={"config": cfg.to_dict()}))
-    (folder / "resim.json").write_text(json.dumps(dict(card, config=cfg.to_dict()), indent=2) + "\n")
+    weights.write_card(dict(card, config=cfg.to_dict()), "resim", folder)
     return paths
 
 
