@@ -30,7 +30,7 @@ def main() -> None:
     args = ap.parse_args()
 
     from bouncecomp.resim.nets import DEPTH_STATS, T, ResimConfig
-    from bouncecomp.resim.train import ResimData, ResimTrainSettings, train
+    from bouncecomp.training.resim import ResimData, ResimTrainSettings, train
 
     cfg = ResimConfig()
 

@@ -324,7 +324,7 @@ def train_depth_cmd(
 ) -> None:
     _setup_logging(False)
     with _boundary("the last finished epoch is in the checkpoint; re-run to resume"):
-        from .depth.train import TrainSettings, train_from_dataset
+        from .training.depth import TrainSettings, train_from_dataset
 
         settings = TrainSettings(epochs=epochs, batch_size=batch_size, lr=lr, device=device,
                                  freeze_encoder=freeze_encoder)
@@ -359,7 +359,7 @@ def train_resim_cmd(
 ) -> None:
     _setup_logging(False)
     with _boundary("the checkpoint (every 10 epochs) is kept; re-run to resume"):
-        from .resim.train import ResimTrainSettings, train_from_dataset
+        from .training.resim import ResimTrainSettings, train_from_dataset
 
         if keep not in ("best", "last"):
             raise InputError(f"--keep must be best or last, got {keep!r}")

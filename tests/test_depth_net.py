@@ -11,7 +11,7 @@ from bouncecomp.camera import Intrinsics
 from bouncecomp.config import CameraSettings
 from bouncecomp.depth.net import (CANONICAL_FX_NORM, DepthNet, DepthNetConfig, load_weights, parameter_count, predict,
                                   save_weights)
-from bouncecomp.depth.train import DepthData, TrainSettings, augment, depth_loss, gradient_loss, si_log_loss, train
+from bouncecomp.training.depth import DepthData, TrainSettings, augment, depth_loss, gradient_loss, si_log_loss, train
 from bouncecomp.errors import InputError
 
 from conftest import plane_depth

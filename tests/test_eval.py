@@ -49,7 +49,7 @@ def test_train_resim_writes_weights_the_pipeline_loads(tiny_world):
     from bouncecomp import weights
     from bouncecomp.resim import resimulate
     from bouncecomp.resim.nets import DEPTH_STATS, T
-    from bouncecomp.resim.train import resim_split
+    from bouncecomp.training.resim import resim_split
 
     split = resim_split([tiny_world["data"]], "train")
     assert split.image.shape[1] == 32 and split.x0.shape[1:] == (T, 3) and split.depth_stats.shape[1] == DEPTH_STATS

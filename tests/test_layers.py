@@ -11,8 +11,7 @@ import pytest
 from bouncecomp.depth.learned import weights_available
 from bouncecomp.resim.resimulate import models_available
 
-ABOVE = ("bouncecomp.synth", "bouncecomp.evaluate", "bouncecomp.depth.train", "bouncecomp.resim.train",
-         "bouncecomp.training", "bouncecomp.cli", "bouncecomp.batch")
+ABOVE = ("bouncecomp.synth", "bouncecomp.evaluate", "bouncecomp.training", "bouncecomp.cli", "bouncecomp.batch")
 STAGES = ("bouncecomp.calibrate", "bouncecomp.depth", "bouncecomp.depth.learned", "bouncecomp.depth.net",
           "bouncecomp.depth.prior", "bouncecomp.depth.file", "bouncecomp.geometry", "bouncecomp.physics",
           "bouncecomp.resim.resimulate", "bouncecomp.render.ball", "bouncecomp.export", "bouncecomp.pipeline")
@@ -29,6 +28,27 @@ def _loaded_after(code: str) -> list[str]:
 def test_a_stage_module_imports_nothing_above_the_stages(module):
     loaded = _loaded_after(f"import {module}")
     assert not [m for m in loaded if m.startswith(ABOVE)], loaded
+
+
+def test_the_trainers_import():
+    loaded = _loaded_after("import bouncecomp.training.depth, bouncecomp.training.resim")
+    assert {"bouncecomp.training.common", "bouncecomp.training.depth", "bouncecomp.training.resim"} <= set(loaded)
+
+
+def test_only_the_cli_imports_the_trainers():
+    """Every other module (the stages, synth, evaluate) loads without them."""
+    loaded = _loaded_after("""
+import importlib, pkgutil, bouncecomp
+def walk(path, prefix):
+    for m in pkgutil.iter_modules(path, prefix):
+        if not m.name.startswith(("bouncecomp.training", "bouncecomp.cli")):
+            module = importlib.import_module(m.name)
+            if m.ispkg:
+                walk(module.__path__, m.name + ".")
+walk(bouncecomp.__path__, "bouncecomp.")
+""")
+    assert {"bouncecomp.synth.dataset", "bouncecomp.evaluate.table1", "bouncecomp.resim.resimulate"} <= set(loaded)
+    assert not [m for m in loaded if m.startswith("bouncecomp.training")], loaded
 
 
 @pytest.mark.skipif(not (weights_available() and models_available()), reason="the shipped networks are not here")

@@ -7,7 +7,7 @@ import torch
 
 from bouncecomp.resim.nets import (DEPTH_STATS, T, DepthCorrection, Discriminator, Regression, ResimConfig,
                                    TrajectoryUpdate, depth_statistics, energy_rise, l2_weight, rescale_depth)
-from bouncecomp.resim.train import ResimData, ResimTrainSettings, train
+from bouncecomp.training.resim import ResimData, ResimTrainSettings, train
 
 CFG = ResimConfig(image_size=8, hidden=64, encoding=32, layers=2)
 
@@ -132,7 +132,7 @@ def test_tiny_training_lowers_g_l2_and_h_loss_and_resumes(tmp_path):
     nets2, hist2 = train(data, val, tmp_path, s)  # finished: resumes at the end, trains nothing
     assert hist2 == hist
     # The networks returned are those of the epoch with the lowest validation L2 of G, also after resuming.
-    from bouncecomp.resim.train import validate
+    from bouncecomp.training.resim import validate
 
     best = min(hist, key=lambda h: h["val_g_l2"])
     assert [h["epoch"] for h in hist if h["kept"]] == [best["epoch"]]
@@ -166,7 +166,7 @@ def tiny_models(tmp_path, monkeypatch):
     from bouncecomp.depth.net import DepthNet, DepthNetConfig
     from bouncecomp.depth.net import save_weights
     from bouncecomp.resim import resimulate
-    from bouncecomp.resim.train import save_nets
+    from bouncecomp.training.resim import save_nets
 
     torch.manual_seed(0)
     dcfg = DepthNetConfig(widths=(8, 8, 16, 16, 32), decoder_width=8, input_long_side=64)

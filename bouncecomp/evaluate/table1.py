@@ -79,8 +79,8 @@ TRAIN_FIELDS = ["trajectory", "depth", "depth0", "valid0"]
 
 
 def load_split(folder: str | Path, split: str, fields: Optional[list[str]] = None) -> dict[str, np.ndarray]:
-    from ..resim.train import ANNOTATION, require_annotation
     from ..synth import load_samples
+    from ..synth.annotations import ANNOTATION, require_annotation
 
     require_annotation(folder)
     return load_samples(folder, split=split, annotation=ANNOTATION, fields=fields or SAMPLE_FIELDS + ANNOT_FIELDS)

@@ -6,13 +6,9 @@ loss to the ground truth whose weight falls by 0.5% of its start value per epoch
 (zero from epoch 200). H regresses the true depth range (Z_min, Z_max) with an
 L2 loss, from the image encoding, an encoding of Z0, and G's output for X0.
 The baselines (2D / 3D regression) train with the same code and budget.
-
-Beside the pipeline, not in it: no stage imports this module.
 """
 from __future__ import annotations
 
-import csv
-import json
 import logging
 import time
 from dataclasses import dataclass, replace
@@ -25,8 +21,10 @@ import torch.nn.functional as F
 
 from .. import weights
 from ..errors import InputError
-from .nets import (DepthCorrection, Discriminator, Regression, ResimConfig, TrajectoryUpdate, energy_rise,
-                   l2_weight, project_uv)
+from ..evaluate.trajectory_metrics import speed_gain
+from ..resim.nets import (DepthCorrection, Discriminator, Regression, ResimConfig, TrajectoryUpdate, depth_statistics,
+                          energy_rise, l2_weight, project_uv)
+from .common import LICENCE, LossPlot, load_checkpoint, resolve_device, run_record, save_checkpoint, write_log
 
 log = logging.getLogger("bouncecomp")
 
@@ -82,13 +80,11 @@ class ResimTrainSettings:
     net: ResimConfig = ResimConfig()
 
 
-def _device(name: str) -> torch.device:
-    from ..depth.train import resolve_device
-    return resolve_device(name)
-
-
 CHECKPOINT = "resim_checkpoint.pt"
 LOG = "resim_log.csv"
+PLOTS = tuple(LossPlot(f"resim_{group}.png", f"re-simulation: {group}", {c: c for c in columns})
+              for group, columns in {"adversarial": ("d_loss", "g_adv"), "l2": ("g_l2", "val_g_l2", "val_x0_l2"),
+                                     "depth": ("h_loss", "val_h_loss")}.items())
 
 
 def train(train_data: ResimData, val_data: ResimData, work_dir: str | Path,
@@ -97,7 +93,7 @@ def train(train_data: ResimData, val_data: ResimData, work_dir: str | Path,
     """Train G, D and H (and the baselines when asked), resuming from ``work_dir``; returns (nets, log)."""
     work = Path(work_dir)
     work.mkdir(parents=True, exist_ok=True)
-    dev = _device(settings.device)
+    dev = resolve_device(settings.device)
     torch.manual_seed(settings.seed)
     cfg = settings.net
     if train_data.image.shape[1] != cfg.image_size:
@@ -116,14 +112,15 @@ def train(train_data: ResimData, val_data: ResimData, work_dir: str | Path,
     best: dict = {"epoch": 0, "val_g_l2": float("inf"), "nets": {}}
     best_baselines: dict = {}  # name -> {"epoch", "val", "state"}
     ckpt = work / CHECKPOINT
-    if ckpt.is_file():
-        state = torch.load(ckpt, map_location=dev, weights_only=True)
+    resumed = load_checkpoint(ckpt, dev)
+    if resumed is not None:
+        state, history = resumed
         if set(state["nets"]) != set(nets) or state["config"] != cfg.to_dict():
             raise InputError("the checkpoint holds other networks or another configuration", path=ckpt)
         for k in nets:
             nets[k].load_state_dict(state["nets"][k])
             opts[k].load_state_dict(state["opts"][k])
-        start, history = int(state["epoch"]), json.loads(state["history"])
+        start = int(state["epoch"])
         best = {"epoch": int(state["best_epoch"]), "val_g_l2": float(state["best_val_g_l2"]),
                 "nets": state["best_nets"]}
         best_baselines = state.get("best_baselines", {})
@@ -150,8 +147,12 @@ def train(train_data: ResimData, val_data: ResimData, work_dir: str | Path,
             if name in nets and row[f"val_{name}_l2"] < best_baselines.get(name, {}).get("val", float("inf")):
                 best_baselines[name] = {"epoch": epoch + 1, "val": row[f"val_{name}_l2"], "state": _copy(nets[name])}
         if (epoch + 1) % 10 == 0 or epoch + 1 == settings.epochs:
-            _save_checkpoint(ckpt, nets, opts, epoch + 1, history, cfg, best, best_baselines)
-            _write_log(work, history)
+            save_checkpoint(ckpt, {"nets": {k: n.state_dict() for k, n in nets.items()},
+                                   "opts": {k: o.state_dict() for k, o in opts.items()},
+                                   "epoch": epoch + 1, "config": cfg.to_dict(),
+                                   "best_epoch": best["epoch"], "best_val_g_l2": best["val_g_l2"],
+                                   "best_nets": best["nets"], "best_baselines": best_baselines}, history)
+            write_log(work / LOG, history, PLOTS)
         if on_epoch:
             on_epoch(row)
     if settings.keep == "best" and best["nets"]:
@@ -246,38 +247,10 @@ def validate(nets, v: dict[str, torch.Tensor]) -> dict[str, float]:
             x0, gt = regression_io(name, v)
             out[f"{name}_l2"] = float(((nets[name](v["image"], x0) - gt) ** 2).sum(-1).mean())
     if "gravity" in v:
-        from ..evaluate.trajectory_metrics import speed_gain
-
         out["g_gain_rate"] = float(np.mean(speed_gain(g.cpu().numpy(), v["gravity"].cpu().numpy())))
     for n in nets.values():
         n.train()
     return out
-
-
-def _save_checkpoint(path: Path, nets, opts, epoch: int, history, cfg: ResimConfig, best: dict,
-                     best_baselines: dict) -> None:
-    tmp = path.with_suffix(".tmp")
-    torch.save({"nets": {k: n.state_dict() for k, n in nets.items()},
-                "opts": {k: o.state_dict() for k, o in opts.items()},
-                "epoch": epoch, "history": json.dumps(history), "config": cfg.to_dict(),
-                "best_epoch": best["epoch"], "best_val_g_l2": best["val_g_l2"], "best_nets": best["nets"],
-                "best_baselines": best_baselines}, tmp)
-    tmp.replace(path)
-
-
-def _write_log(work: Path, history: list[dict]) -> None:
-    from ..evaluate.plot import line_plot
-
-    keys = list(dict.fromkeys(k for h in history for k in h))
-    with open(work / LOG, "w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=keys)
-        w.writeheader()
-        w.writerows(history)
-    ep = [h["epoch"] for h in history]
-    for group, names in (("adversarial", ("d_loss", "g_adv")), ("l2", ("g_l2", "val_g_l2", "val_x0_l2")),
-                         ("depth", ("h_loss", "val_h_loss"))):
-        line_plot({n: (ep, [h.get(n, np.nan) for h in history]) for n in names},
-                  work / f"resim_{group}.png", title=f"re-simulation: {group}", xlabel="epoch", log_y=True)
 
 
 def save_nets(nets: dict, folder: str | Path, card: dict, cfg: ResimConfig) -> list[Path]:
@@ -296,20 +269,6 @@ def save_nets(nets: dict, folder: str | Path, card: dict, cfg: ResimConfig) -> l
 # ---------------------------------------------------------------------------
 # From an annotated ProcRooms data set
 # ---------------------------------------------------------------------------
-ANNOTATION = "learned"
-"""The networks learn to correct simulations on the shipped depth network's estimates, and
-read its image encoding: the data set must be annotated with that backend."""
-
-
-def require_annotation(folder) -> Path:
-    """The folder's learned-backend annotation manifest, or a one-line error saying what to run."""
-    manifest = Path(folder) / "annot" / ANNOTATION / "manifest.json"
-    if not manifest.is_file():
-        raise InputError(f"has no {ANNOTATION} annotation; run `bouncecomp dataset annotate {folder} "
-                         f"--depth-backend {ANNOTATION}` first", path=folder)
-    return manifest
-
-
 def resim_split(folders, split: str) -> ResimData:
     """A split of annotated ProcRooms folders as ResimData.
 
@@ -317,6 +276,7 @@ def resim_split(folders, split: str) -> ResimData:
     are left out; the true depth gives H's target range.
     """
     from ..synth import load_samples
+    from ..synth.annotations import ANNOTATION, require_annotation
 
     folders = list(folders) if isinstance(folders, (list, tuple)) else [folders]
     parts = []
@@ -344,8 +304,6 @@ def resim_split(folders, split: str) -> ResimData:
 
 
 def _depth_stats(z: np.ndarray, valid: np.ndarray) -> np.ndarray:
-    from .nets import depth_statistics
-
     zs = torch.as_tensor(z[valid].astype(np.float32)[None])
     return depth_statistics(zs)[0].numpy()
 
@@ -355,6 +313,7 @@ def train_from_dataset(folders, *, work_dir: str | Path, out: str | Path,
                        on_epoch: Optional[Callable[[dict], None]] = None) -> dict:
     """Train on annotated ProcRooms folders and write ``out/resim_*.safetensors`` with ``out/resim.json``."""
     from ..synth import load_manifest
+    from ..synth.annotations import require_annotation
 
     folders = list(folders) if isinstance(folders, (list, tuple)) else [folders]
     t0 = time.time()
@@ -371,16 +330,14 @@ def train_from_dataset(folders, *, work_dir: str | Path, out: str | Path,
         "what": "the re-simulation networks of the paper: G (trajectory update, with noise z) and H (depth "
                 "range correction); the discriminator D is only used in training and not shipped.",
         "data": [{"folder": str(f), "config": m.get("config"), "seed": m.get("seed"),
-                  "annotation": json.loads(require_annotation(f).read_text()).get("weights_sha256")}
+                  "annotation": require_annotation(f).get("weights_sha256")}
                  for f, m in zip(folders, manifests)],
         "samples": {"train": len(tr), "val": len(va)},
         "image_encoding": "pooled encoder features of models/depth_net.safetensors (the paper used an ImageNet "
                           "Inception-ResNet, which cannot be had offline)",
         "training": {"epochs": settings.epochs, "batch_size": settings.batch_size, "lr": settings.lr,
                      "betas": list(settings.betas), "seed": settings.seed, "baselines": settings.baselines,
-                     "device": str(_device(settings.device)), "epochs_run": len(history),
-                     "wall_seconds": round(time.time() - t0, 1),
-                     "seconds_per_epoch": round(float(np.mean([h["seconds"] for h in history])), 3),
+                     "device": str(resolve_device(settings.device)), **run_record(history, t0, digits=3),
                      "losses": "equation 4 (adversarial) + 100 x L2 weighted 1 - 0.005 epoch (zero from 200); "
                                "H: L2 on (Z_min, Z_max)"
                                + (f"; plus {settings.energy_weight} x the summed rises of G's output's mechanical "
@@ -398,7 +355,7 @@ def train_from_dataset(folders, *, work_dir: str | Path, out: str | Path,
                        **{f"l2_{k}": h[f"val_{k}_l2"] for k, h in kept_baselines.items()},
                        "note": "mean over time of the squared 3D distance (m^2) to the ground truth, z = 0"},
         "reproduce": command,
-        "licence": "MIT, like the code: trained only on data this project generates",
+        "licence": LICENCE,
     }
     paths = save_nets(nets, out, card, settings.net)
     return {"paths": [str(p) for p in paths], "card": card}

@@ -1,12 +1,8 @@
 """Training the depth network on ProcRooms: augmentation aimed at real photos,
 scale-invariant and gradient losses, resumable checkpoints, CSV log and plot.
-
-Beside the pipeline, not in it: no stage imports this module.
 """
 from __future__ import annotations
 
-import csv
-import json
 import logging
 import math
 import time
@@ -20,8 +16,12 @@ import torch
 import torch.nn.functional as F
 
 from .. import weights
+from ..depth.learned import LearnedDepth
+from ..depth.net import CANONICAL_FX_NORM, DepthNet, DepthNetConfig, load_weights, predict, save_weights
 from ..errors import InputError
-from .net import CANONICAL_FX_NORM, DepthNet, DepthNetConfig, load_weights, save_weights
+from ..evaluate.depth_eval import evaluate_backend, nyu_frames
+from ..evaluate.metrics import depth_metrics, mean_metrics
+from .common import LICENCE, LossPlot, load_checkpoint, resolve_device, run_record, save_checkpoint, write_log
 
 log = logging.getLogger("bouncecomp")
 
@@ -59,14 +59,6 @@ class TrainSettings:
     """Train the decoder only (fine-tuning): the encoder, whose pooled features are the re-simulation
     networks' image encoding, stays bit-exact, so networks trained on those features stay valid."""
     net: DepthNetConfig = field(default_factory=DepthNetConfig)
-
-
-def resolve_device(name: str) -> torch.device:
-    if name == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    if name.startswith("cuda") and not torch.cuda.is_available():
-        raise InputError("--device cuda was asked for, but no CUDA device is available")
-    return torch.device(name)
 
 
 # ---------------------------------------------------------------------------
@@ -173,13 +165,13 @@ def depth_loss(pred, gt, settings: TrainSettings) -> torch.Tensor:
 # ---------------------------------------------------------------------------
 CHECKPOINT = "depth_checkpoint.pt"
 LOG = "depth_log.csv"
+PLOTS = (LossPlot("depth_losses.png", "depth network",
+                  {"train loss": "train_loss", "val loss": "val_loss", "val AbsRel": "val_absrel"}, ylabel="loss"),)
 
 
 @torch.no_grad()
 def evaluate(net: DepthNet, data: DepthData, settings: TrainSettings, device, max_images: int = 500) -> dict:
     """Loss, AbsRel, RMSE and delta < 1.25 (metric, canonical camera) on up to ``max_images``."""
-    from ..evaluate.metrics import depth_metrics, mean_metrics
-
     net.eval()
     idx = np.arange(min(len(data), max_images))
     losses, rows = [], []
@@ -229,15 +221,15 @@ def train(train_data: DepthData, val_data: DepthData, work_dir: str | Path, sett
     history: list[dict] = []
     start_epoch = 0
     ckpt = work / CHECKPOINT
-    if ckpt.is_file():
-        state = torch.load(ckpt, map_location=device, weights_only=True)
+    resumed = load_checkpoint(ckpt, device)
+    if resumed is not None:
+        state, history = resumed
         if state["net_config"] != settings.net.to_dict():
             raise InputError("the checkpoint was trained with another network configuration", path=ckpt)
         net.load_state_dict(state["model"])
         opt.load_state_dict(state["optimizer"])
         sched.load_state_dict(state["scheduler"])
         start_epoch = int(state["epoch"])
-        history = json.loads(state["history"])
         log.info("resuming depth training at epoch %d from %s", start_epoch, ckpt)
     for epoch in range(start_epoch, settings.epochs):
         net.train()
@@ -262,11 +254,10 @@ def train(train_data: DepthData, val_data: DepthData, work_dir: str | Path, sett
                "val_absrel": val["absrel"], "val_rmse": val["rmse"], "val_delta1": val["delta1"],
                "lr": sched.get_last_lr()[0], "seconds": time.time() - t0}
         history.append(row)
-        _write_log(work, history)
-        tmp = ckpt.with_suffix(".tmp")
-        torch.save({"model": net.state_dict(), "optimizer": opt.state_dict(), "scheduler": sched.state_dict(),
-                    "epoch": epoch + 1, "history": json.dumps(history), "net_config": settings.net.to_dict()}, tmp)
-        tmp.replace(ckpt)
+        write_log(work / LOG, history, PLOTS)
+        save_checkpoint(ckpt, {"model": net.state_dict(), "optimizer": opt.state_dict(),
+                               "scheduler": sched.state_dict(), "epoch": epoch + 1,
+                               "net_config": settings.net.to_dict()}, history)
         if on_epoch:
             on_epoch(row)
     return net, history
@@ -275,20 +266,6 @@ def train(train_data: DepthData, val_data: DepthData, work_dir: str | Path, sett
 def encoder_parameters(net: DepthNet) -> list[torch.nn.Parameter]:
     """The weights behind ``DepthNet.encode`` (the stem and the stride-2 stages)."""
     return list(net.stem.parameters()) + list(net.stages.parameters())
-
-
-def _write_log(work: Path, history: list[dict]) -> None:
-    from ..evaluate.plot import line_plot
-
-    with open(work / LOG, "w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=list(history[0]))
-        w.writeheader()
-        w.writerows(history)
-    ep = [h["epoch"] for h in history]
-    line_plot({"train loss": (ep, [h["train_loss"] for h in history]),
-               "val loss": (ep, [h["val_loss"] for h in history]),
-               "val AbsRel": (ep, [h["val_absrel"] for h in history])},
-              work / "depth_losses.png", title="depth network", xlabel="epoch", ylabel="loss", log_y=True)
 
 
 def settings_dict(s: TrainSettings) -> dict:
@@ -326,10 +303,7 @@ def train_from_dataset(data_dir: str | Path | list, *, work_dir: str | Path, out
     The card holds the data, the schedule, the final losses, ProcRooms test metrics and,
     when ``nyu_dir`` holds the real NYU samples, the real-photo metrics beside the prior's.
     """
-    from ..evaluate.depth_eval import evaluate_backend, nyu_frames
-    from ..evaluate.metrics import depth_metrics, mean_metrics
     from ..synth import load_manifest
-    from .net import predict
 
     t0 = time.time()
     folders = list(data_dir) if isinstance(data_dir, (list, tuple)) else [data_dir]
@@ -364,8 +338,7 @@ def train_from_dataset(data_dir: str | Path | list, *, work_dir: str | Path, out
                                        "gaussian blur", "sensor noise", "JPEG artefacts"],
                      "losses": f"scale-invariant log (lambda {settings.si_lambda}) + {settings.grad_weight} x "
                                "multi-scale log-depth gradient matching",
-                     "epochs_run": len(history), "wall_seconds": round(time.time() - t0, 1),
-                     "seconds_per_epoch": round(float(np.mean([h["seconds"] for h in history])), 1)},
+                     **run_record(history, t0, digits=1)},
         "initialised_from": None if init_card is None else {
             "weights": Path(init).name, "data": init_card.get("data"), "training": init_card.get("training"),
             "final": init_card.get("final"), "metrics": init_card.get("metrics"),
@@ -374,12 +347,10 @@ def train_from_dataset(data_dir: str | Path | list, *, work_dir: str | Path, out
         "final": history[-1],
         "metrics": {"procrooms_test": test_metrics},
         "reproduce": command,
-        "licence": "MIT, like the code: trained only on data this project generates",
+        "licence": LICENCE,
     }
     if nyu_dir is not None and Path(nyu_dir).is_dir():
         frames = nyu_frames(nyu_dir)
-        from .learned import LearnedDepth
-
         path = save_weights(net, Path(work_dir) / "depth_net.safetensors", card)  # measure the saved net itself
         card["metrics"]["nyu_real"] = {"learned": _strip(evaluate_backend(LearnedDepth(path), frames)),
                                        "prior": _strip(evaluate_backend("prior", frames)),
