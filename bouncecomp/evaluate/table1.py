@@ -79,8 +79,8 @@ TRAIN_FIELDS = ["trajectory", "depth", "depth0", "valid0"]
 
 
 def load_split(folder: str | Path, split: str, fields: Optional[list[str]] = None) -> dict[str, np.ndarray]:
-    from ..resim.train import ANNOTATION, require_annotation
     from ..synth import load_samples
+    from ..synth.annotations import ANNOTATION, require_annotation
 
     require_annotation(folder)
     return load_samples(folder, split=split, annotation=ANNOTATION, fields=fields or SAMPLE_FIELDS + ANNOT_FIELDS)
@@ -431,8 +431,7 @@ def _load_regressions() -> dict:
     from ..resim.nets import Regression, ResimConfig
 
     root = weights.models_dir()
-    card = json.loads((root / "resim.json").read_text())
-    cfg = ResimConfig(**card["config"])
+    cfg = ResimConfig(**weights.read_card("resim")["config"])
     nets = {}
     for name, dims in (("regression2d", 2), ("regression3d", 3)):
         path = root / f"resim_{name}.safetensors"
