@@ -19,7 +19,8 @@ from bouncecomp.cli import app
 from bouncecomp.errors import InputError
 from bouncecomp.synth import dataset, shardio
 from bouncecomp.synth.clutter import lived_in_room
-from bouncecomp.synth.rooms import ROOM_KINDS, VOCABULARY, generate_room
+from bouncecomp.synth.furniture import ROOM_KINDS, VOCABULARY
+from bouncecomp.synth.rooms import generate_room
 from bouncecomp.synth.samples import RoomCache, make_sample, synth_config, usable_room
 from bouncecomp.synth.shapes import Part, inside, part_footprint, polygons_overlap, raycast, solid_mesh
 from bouncecomp.synth.views import View, sample_view

@@ -29,8 +29,11 @@ import math
 import numpy as np
 
 from . import textures as tx
-from .rooms import (Material, Piece, Room, _Builder, _covered, _finish, _place, _Placer, _slab_rects, _u,
-                    generate_room, walls_of)
+from .furniture import Builder, Piece, finish
+from .placement import Placer, covered, place
+from .records import Material, Room, uniform
+from .rooms import generate_room
+from .shell import slab_rects, walls_of
 from .shapes import Part, raycast
 
 PROP_SLOTS = 8
@@ -51,8 +54,8 @@ def clutter_rng(seed: int, scene_id: int, variant: int = 0) -> np.random.Generat
 def _any_colour(rng) -> tuple[float, float, float]:
     """A colour from anywhere: mostly muted, sometimes vivid, from near black to near white."""
     h = rng.random()
-    s = rng.choice([_u(rng, 0.0, 0.15), _u(rng, 0.1, 0.5), _u(rng, 0.4, 0.9)], p=[0.4, 0.4, 0.2])
-    v = _u(rng, 0.08, 0.95)
+    s = rng.choice([uniform(rng, 0.0, 0.15), uniform(rng, 0.1, 0.5), uniform(rng, 0.4, 0.9)], p=[0.4, 0.4, 0.2])
+    v = uniform(rng, 0.08, 0.95)
     return tuple(float(c) for c in colorsys.hsv_to_rgb(h, float(s), v))
 
 
@@ -69,30 +72,30 @@ def _finishes(rng, room: Room, mats: dict[str, int]) -> None:
             put(slot, "paint", _any_colour(rng) if rng.random() < 0.5 else tx.pick(rng, tx.PAINTS), 2.0, 0.9,
                 "concrete")
         elif r < 0.5:
-            put(slot, "brick", tx.jitter_colour(rng, (0.58, 0.33, 0.25), 0.05, 0.2, 0.3), _u(rng, 0.45, 0.8), 0.9,
+            put(slot, "brick", tx.jitter_colour(rng, (0.58, 0.33, 0.25), 0.05, 0.2, 0.3), uniform(rng, 0.45, 0.8), 0.9,
                 "concrete")
         elif r < 0.7:
-            put(slot, "wood_planks", tx.pick(rng, tx.WOODS), _u(rng, 1.0, 2.5), 0.7, "wood")
+            put(slot, "wood_planks", tx.pick(rng, tx.WOODS), uniform(rng, 1.0, 2.5), 0.7, "wood")
         elif r < 0.85:
-            put(slot, "concrete", tx.jitter_colour(rng, (0.55, 0.55, 0.52), 0.03, 0.1, 0.35), _u(rng, 1.0, 3.0),
+            put(slot, "concrete", tx.jitter_colour(rng, (0.55, 0.55, 0.52), 0.03, 0.1, 0.35), uniform(rng, 1.0, 3.0),
                 0.9, "concrete")
         else:
-            put(slot, "wallpaper", _any_colour(rng), _u(rng, 0.5, 1.2), 0.9, "concrete")
+            put(slot, "wallpaper", _any_colour(rng), uniform(rng, 0.5, 1.2), 0.9, "concrete")
     r = rng.random()
     if r < 0.45:
-        grey = _u(rng, 0.3, 0.7)
+        grey = uniform(rng, 0.3, 0.7)
         put("floor", "concrete", tx.jitter_colour(rng, (grey, grey, grey * 0.97), 0.05, 0.1, 0.1),
-            _u(rng, 0.8, 3.0), _u(rng, 0.4, 0.9), "concrete")
+            uniform(rng, 0.8, 3.0), uniform(rng, 0.4, 0.9), "concrete")
     elif r < 0.6:
-        put("floor", "tiles", tx.pick(rng, tx.TILES), _u(rng, 0.5, 2.4), _u(rng, 0.2, 0.6), "tile")
+        put("floor", "tiles", tx.pick(rng, tx.TILES), uniform(rng, 0.5, 2.4), uniform(rng, 0.2, 0.6), "tile")
     elif r < 0.75:
-        put("floor", "carpet", _any_colour(rng), _u(rng, 0.6, 1.2), 0.95, "carpet")
+        put("floor", "carpet", _any_colour(rng), uniform(rng, 0.6, 1.2), 0.95, "carpet")
     # else: the furnished room's floor stays
     r = rng.random()
     if r < 0.25:
         put("ceiling", "concrete", tx.jitter_colour(rng, (0.6, 0.6, 0.58), 0.03, 0.1, 0.3), 2.0, 0.95, "concrete")
     elif r < 0.45:
-        put("ceiling", "wood_planks", tx.pick(rng, tx.WOODS), _u(rng, 1.0, 2.5), 0.8, "wood")
+        put("ceiling", "wood_planks", tx.pick(rng, tx.WOODS), uniform(rng, 1.0, 2.5), 0.8, "wood")
     elif r < 0.6:
         put("ceiling", "paint", _any_colour(rng), 2.0, 0.95, "concrete")
     room.floor_surface = room.materials[mats["floor"]].surface
@@ -105,55 +108,57 @@ def _prop_materials(rng, room: Room, mats: dict[str, int]) -> None:
         pattern = patterns[int(rng.integers(len(patterns)))]
         metal = rng.random() < 0.15
         mats[f"prop{k}"] = len(room.materials)
-        room.materials.append(Material(f"prop{k}", pattern, _any_colour(rng), (_u(rng, 0.2, 0.8),) * 2,
-                                       _u(rng, 0.25, 0.5) if metal else _u(rng, 0.5, 0.95), 0.8 if metal else 0.0,
+        room.materials.append(Material(f"prop{k}", pattern, _any_colour(rng), (uniform(rng, 0.2, 0.8),) * 2,
+                                       uniform(rng, 0.25, 0.5) if metal else uniform(rng, 0.5, 0.95),
+                                       0.8 if metal else 0.0,
                                        None, "concrete" if metal or rng.random() < 0.5 else "wood",
                                        int(rng.integers(2 ** 31))))
 
 
-# -- the props: each builder (rng) -> Piece in the rooms.py style; materials are prop slots ---------------
+# -- the props: each builder (rng) -> Piece in the furniture.py style; materials are prop slots ---------------
 def _slot(rng) -> str:
     return f"prop{int(rng.integers(PROP_SLOTS))}"
 
 
 def crate(rng) -> Piece:
-    b = _Builder()
-    b.box_on((_u(rng, 0.15, 0.6), _u(rng, 0.1, 0.6), _u(rng, 0.15, 0.6)), 0, 0, 0, _slot(rng))
-    return _finish("crate", b, "both")
+    b = Builder()
+    b.box_on((uniform(rng, 0.15, 0.6), uniform(rng, 0.1, 0.6), uniform(rng, 0.15, 0.6)), 0, 0, 0, _slot(rng))
+    return finish("crate", b, "both")
 
 
 def stack(rng) -> Piece:
     """Two to four boxes or bins piled up, each a little smaller than the one below."""
-    b = _Builder()
-    w, d, y = _u(rng, 0.3, 0.7), _u(rng, 0.3, 0.6), 0.0
+    b = Builder()
+    w, d, y = uniform(rng, 0.3, 0.7), uniform(rng, 0.3, 0.6), 0.0
     for _ in range(int(rng.integers(2, 5))):
-        w, d, h = w * _u(rng, 0.8, 1.0), d * _u(rng, 0.8, 1.0), _u(rng, 0.15, 0.4)
-        b.box_on((w, h, d), _u(rng, -0.04, 0.04), y, _u(rng, -0.04, 0.04), _slot(rng), yaw=_u(rng, -0.2, 0.2))
+        w, d, h = w * uniform(rng, 0.8, 1.0), d * uniform(rng, 0.8, 1.0), uniform(rng, 0.15, 0.4)
+        b.box_on((w, h, d), uniform(rng, -0.04, 0.04), y, uniform(rng, -0.04, 0.04), _slot(rng),
+                 yaw=uniform(rng, -0.2, 0.2))
         y += h
-    return _finish("stack", b, "both")
+    return finish("stack", b, "both")
 
 
 def bin_(rng) -> Piece:
-    b = _Builder()
-    r, h = _u(rng, 0.08, 0.3), _u(rng, 0.15, 0.9)
+    b = Builder()
+    r, h = uniform(rng, 0.08, 0.3), uniform(rng, 0.15, 0.9)
     b.box_on((2 * r, h, 2 * r), 0, 0, 0, _slot(rng), "cylinder")
-    return _finish("bin", b, "both")
+    return finish("bin", b, "both")
 
 
 def bag(rng) -> Piece:
     """A sack, a bag or a heap of cloth: a squashed ellipsoid or two."""
-    b = _Builder()
-    w, d, h = _u(rng, 0.25, 0.7), _u(rng, 0.2, 0.5), _u(rng, 0.15, 0.5)
+    b = Builder()
+    w, d, h = uniform(rng, 0.25, 0.7), uniform(rng, 0.2, 0.5), uniform(rng, 0.15, 0.5)
     b.add((w, h, d), (0, h / 2, 0), _slot(rng), "sphere")
     if rng.random() < 0.4:
-        b.add((w * 0.6, h * 0.8, d * 0.7), (w * 0.3, h * 0.4, _u(rng, -0.1, 0.1)), _slot(rng), "sphere")
-    return _finish("bag", b, "free")
+        b.add((w * 0.6, h * 0.8, d * 0.7), (w * 0.3, h * 0.4, uniform(rng, -0.1, 0.1)), _slot(rng), "sphere")
+    return finish("bag", b, "free")
 
 
 def rack(rng) -> Piece:
     """Open shelving: four posts, three to five shelves, things on the shelves."""
-    b = _Builder()
-    w, d, h = _u(rng, 0.6, 1.6), _u(rng, 0.3, 0.55), _u(rng, 1.0, 2.0)
+    b = Builder()
+    w, d, h = uniform(rng, 0.6, 1.6), uniform(rng, 0.3, 0.55), uniform(rng, 1.0, 2.0)
     frame = _slot(rng)
     t = 0.03
     for sx in (-1, 1):
@@ -168,36 +173,36 @@ def rack(rng) -> Piece:
         gap = (h - 0.1) / (n - 1) - 0.06
         x = -w / 2 + 0.04
         while x < w / 2 - 0.1:
-            iw = min(_u(rng, 0.08, 0.4), w / 2 - 0.02 - x)
+            iw = min(uniform(rng, 0.08, 0.4), w / 2 - 0.02 - x)
             if rng.random() < 0.7 and iw > 0.05:
-                ih = _u(rng, 0.3, 0.95) * gap
+                ih = uniform(rng, 0.3, 0.95) * gap
                 shape = "cylinder" if rng.random() < 0.3 else "box"
-                idp = iw if shape == "cylinder" else _u(rng, 0.5, 0.95) * d
+                idp = iw if shape == "cylinder" else uniform(rng, 0.5, 0.95) * d
                 b.box_on((iw, ih, min(idp, d * 0.95)), x + iw / 2, y + 0.025, 0, _slot(rng), shape)
-            x += iw + _u(rng, 0.0, 0.08)
-    return _finish("rack", b, "wall")
+            x += iw + uniform(rng, 0.0, 0.08)
+    return finish("rack", b, "wall")
 
 
 def appliance(rng) -> Piece:
     """A washer, a boiler, a fridge, a heater: a tall box with a panel or a door."""
-    b = _Builder()
-    w, d, h = _u(rng, 0.45, 0.8), _u(rng, 0.45, 0.7), _u(rng, 0.7, 1.9)
+    b = Builder()
+    w, d, h = uniform(rng, 0.45, 0.8), uniform(rng, 0.45, 0.7), uniform(rng, 0.7, 1.9)
     body = "metal" if rng.random() < 0.3 else _slot(rng)
     b.box_on((w, h, d), 0, 0, 0, body)
     if rng.random() < 0.5:
-        b.box_on((w * 0.7, h * 0.25, 0.02), 0, h * _u(rng, 0.2, 0.65), d / 2, _slot(rng))
+        b.box_on((w * 0.7, h * 0.25, 0.02), 0, h * uniform(rng, 0.2, 0.65), d / 2, _slot(rng))
     else:
         b.box_on((w * 0.9, 0.08, 0.02), 0, h - 0.12, d / 2, "dark")
-    return _finish("appliance", b, "wall")
+    return finish("appliance", b, "wall")
 
 
 def post(rng, height: float) -> Piece:
     """A column or a pipe from floor to ceiling."""
-    b = _Builder()
-    r = _u(rng, 0.03, 0.15)
+    b = Builder()
+    r = uniform(rng, 0.03, 0.15)
     b.box_on((2 * r, height, 2 * r), 0, 0, 0, "metal" if rng.random() < 0.5 else _slot(rng),
              "cylinder" if rng.random() < 0.7 else "box")
-    return _finish("post", b, "free")
+    return finish("post", b, "free")
 
 
 FLOOR_PROPS = {"crate": (crate, 0.25), "stack": (stack, 0.15), "bin": (bin_, 0.2), "bag": (bag, 0.15),
@@ -209,12 +214,12 @@ def _small_thing(rng) -> tuple[str, tuple[float, float, float]]:
     """Something that sits on a table: (shape, size)."""
     r = rng.random()
     if r < 0.45:  # bottle, cup, can, vase
-        d = _u(rng, 0.04, 0.14)
-        return "cylinder", (d, _u(rng, 0.06, 0.35), d)
+        d = uniform(rng, 0.04, 0.14)
+        return "cylinder", (d, uniform(rng, 0.06, 0.35), d)
     if r < 0.85:  # book, box, tray
-        return "box", (_u(rng, 0.08, 0.4), _u(rng, 0.02, 0.25), _u(rng, 0.08, 0.3))
-    s = _u(rng, 0.08, 0.25)  # a bag, a ball of cloth, fruit
-    return "sphere", (s, s * _u(rng, 0.4, 0.9), s)
+        return "box", (uniform(rng, 0.08, 0.4), uniform(rng, 0.02, 0.25), uniform(rng, 0.08, 0.3))
+    s = uniform(rng, 0.08, 0.25)  # a bag, a ball of cloth, fruit
+    return "sphere", (s, s * uniform(rng, 0.4, 0.9), s)
 
 
 def _on_tops(rng, room: Room, mats: dict[str, int]) -> None:
@@ -224,7 +229,7 @@ def _on_tops(rng, room: Room, mats: dict[str, int]) -> None:
             continue
         c = item.corners
         for _ in range(int(rng.integers(1, 7))):
-            a, b = _u(rng, 0.15, 0.85), _u(rng, 0.15, 0.85)
+            a, b = uniform(rng, 0.15, 0.85), uniform(rng, 0.15, 0.85)
             xz = c[0] + a * (c[1] - c[0]) + b * (c[3] - c[0])
             top = item.y_range[1] + 0.05
             t, _ = raycast(np.array([[xz[0], top, xz[1]]]), np.array([[0.0, -1.0, 0.0]]), room.parts)
@@ -232,7 +237,7 @@ def _on_tops(rng, room: Room, mats: dict[str, int]) -> None:
                 continue
             y = top - float(t[0])
             shape, size = _small_thing(rng)
-            room.parts.append(Part(shape, size, (float(xz[0]), y + size[1] / 2, float(xz[1])), _u(rng, 0, math.pi),
+            room.parts.append(Part(shape, size, (float(xz[0]), y + size[1] / 2, float(xz[1])), uniform(rng, 0, math.pi),
                                    mats[_slot(rng)], index))
 
 
@@ -243,9 +248,9 @@ def _under_ceiling(rng, room: Room, mats: dict[str, int]) -> None:
     r = rng.random()
     if r < 0.35:  # joists
         axis = int(rng.integers(2))
-        depth, width, spacing = _u(rng, 0.12, 0.25), _u(rng, 0.04, 0.1), _u(rng, 0.35, 0.7)
+        depth, width, spacing = uniform(rng, 0.12, 0.25), uniform(rng, 0.04, 0.1), uniform(rng, 0.35, 0.7)
         slot = "wood1" if rng.random() < 0.6 else _slot(rng)
-        for x0, z0, x1, z1 in _slab_rects(room):
+        for x0, z0, x1, z1 in slab_rects(room):
             lo, hi = (x0, x1) if axis == 0 else (z0, z1)
             span = (z1 - z0) if axis == 0 else (x1 - x0)
             mid = 0.5 * (z0 + z1) if axis == 0 else 0.5 * (x0 + x1)
@@ -257,14 +262,14 @@ def _under_ceiling(rng, room: Room, mats: dict[str, int]) -> None:
                 room.parts.append(Part("box", size, tuple(float(v) for v in centre), 0.0, mats[slot]))
     elif r < 0.65:  # ducts and pipes along one axis
         for _ in range(int(rng.integers(1, 4))):
-            x0, z0, x1, z1 = _slab_rects(room)[0]
+            x0, z0, x1, z1 = slab_rects(room)[0]
             axis = int(rng.integers(2))
-            w, h = _u(rng, 0.06, 0.45), _u(rng, 0.06, 0.35)
-            drop = _u(rng, 0.0, 0.25)
+            w, h = uniform(rng, 0.06, 0.45), uniform(rng, 0.06, 0.35)
+            drop = uniform(rng, 0.0, 0.25)
             lo, hi = (z0 + 0.3, z1 - 0.3) if axis == 0 else (x0 + 0.3, x1 - 0.3)
             if hi <= lo:
                 continue
-            c = _u(rng, lo, hi)
+            c = uniform(rng, lo, hi)
             if any(abs(c - f[1 - axis]) < FITTING_CLEARANCE + w / 2 for f in fittings):
                 continue
             y = H - drop - h / 2
@@ -285,20 +290,20 @@ def clutter_room(room: Room, rng: np.random.Generator) -> Room:
     mats = room.slots
     _finishes(rng, room, mats)
     _prop_materials(rng, room, mats)
-    placer = _Placer(room)
+    placer = Placer(room)
     names = list(FLOOR_PROPS)
     chances = np.array([FLOOR_PROPS[n][1] for n in names])
-    for _ in range(int(room.floor_area * _u(rng, 0.5, 1.5))):
-        if _covered(room) > MAX_CLUTTER_COVER:
+    for _ in range(int(room.floor_area * uniform(rng, 0.5, 1.5))):
+        if covered(room) > MAX_CLUTTER_COVER:
             break
         name = names[int(rng.choice(len(names), p=chances / chances.sum()))]
-        _place(rng, room, placer, FLOOR_PROPS[name][0](rng), walls, mats, tries=10)
+        place(rng, room, placer, FLOOR_PROPS[name][0](rng), walls, mats, tries=10)
     if rng.random() < 0.3:
         for _ in range(int(rng.integers(1, 3))):
-            _place(rng, room, placer, post(rng, room.height), walls, mats, tries=10)
+            place(rng, room, placer, post(rng, room.height), walls, mats, tries=10)
     _on_tops(rng, room, mats)
     _under_ceiling(rng, room, mats)
-    a = _u(rng, 0.3, 1.6)
+    a = uniform(rng, 0.3, 1.6)
     room.ambient = tuple(float(a * c) for c in room.ambient)
     return room
 

@@ -24,7 +24,7 @@ from ..camera import Intrinsics
 from ..render.composite import srgb_to_linear
 from ..render.context import get_renderer, import_pyrender
 from . import textures as tx
-from .rooms import Material, Room
+from .records import Material, Room
 from .shapes import part_mesh
 
 SHADOW_MAP_SIZE = 1024

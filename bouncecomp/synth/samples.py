@@ -22,7 +22,8 @@ from ..geometry import SceneGeometry
 from ..physics import resolve_throw, simulate
 from .render import RoomScene
 from .clutter import lived_in_room
-from .rooms import Room, generate_room
+from .records import Room
+from .rooms import generate_room
 from .shapes import closest_surface_points, inside, raycast, solid_mesh
 from .views import View, sample_view
 

@@ -6,7 +6,7 @@ close range, nothing right in front of the lens, and a share of visible floor
 for the ball to bounce on. Rejected draws are re-drawn from the same stream,
 so a view is a function of its seed alone.
 
-Frames: the room is y up (``rooms.py``); the camera is OpenCV's (x right,
+Frames: the room is y up (``records.py``); the camera is OpenCV's (x right,
 y down, z forward). ``View.cam_to_room`` maps camera to room coordinates.
 """
 from __future__ import annotations
@@ -18,7 +18,7 @@ import numpy as np
 
 from ..camera import Intrinsics
 from ..geometry import Plane, gravity_from_pitch
-from .rooms import Room
+from .records import Room
 from .shapes import raycast
 
 # The filter: a coarse grid of rays through the image.
