@@ -97,15 +97,6 @@ def _to_uint8(x: np.ndarray) -> np.ndarray:
     return _quantize(x, 8)
 
 
-def _clip_window(x0: int, y0: int, h: int, w: int, width: int, height: int):
-    """(dst slices, src slices) of an h x w crop at (x0, y0) clipped to a width x height image, or None."""
-    xa, ya = max(x0, 0), max(y0, 0)
-    xb, yb = min(x0 + w, width), min(y0 + h, height)
-    if xb <= xa or yb <= ya:
-        return None
-    return (slice(ya, yb), slice(xa, xb)), (slice(ya - y0, yb - y0), slice(xa - x0, xb - x0))
-
-
 def ball_srgb(crop, width: int, height: int, bits: int = 8) -> np.ndarray:
     """(height, width, 4) uint8 or uint16 straight-alpha RGBA of one frame's ball, colour sRGB-encoded.
 
@@ -118,15 +109,10 @@ def ball_srgb(crop, width: int, height: int, bits: int = 8) -> np.ndarray:
     if bits not in (8, 16):
         raise ValueError(f"bit depth must be 8 or 16, got {bits}")
     out = np.zeros((height, width, 4), np.uint8 if bits == 8 else np.uint16)
-    h, w = crop.rgba.shape[:2]
-    win = _clip_window(crop.x0, crop.y0, h, w, width, height) if h and w else None
-    if win is None:
-        return out
-    dst, src = win
-    rgba = crop.rgba[src]
+    rgba = crop.rgba
     enc = np.concatenate([linear_to_srgb(rgba[..., :3]), np.clip(rgba[..., 3:], 0.0, 1.0)], axis=-1)
     enc[rgba[..., 3] <= 0] = 0
-    out[dst] = _quantize(enc, bits)
+    crop.window.paste(out, _quantize(enc, bits))
     return out
 
 
@@ -146,13 +132,8 @@ def shadow_matte(crop, width: int, height: int, bits: int | None = 8) -> np.ndar
         np.full((height, width), 255 if bits == 8 else 65535, np.uint8 if bits == 8 else np.uint16)
     if crop is None:
         return out
-    h, w = crop.matte.shape
-    win = _clip_window(crop.x0, crop.y0, h, w, width, height) if h and w else None
-    if win is None:
-        return out
-    dst, src = win
-    m = np.clip(crop.matte[src], 0.0, 1.0).astype(np.float32)
-    out[dst] = m if linear else _quantize(linear_to_srgb(m), bits)
+    m = np.clip(crop.matte, 0.0, 1.0).astype(np.float32)
+    crop.window.paste(out, m if linear else _quantize(linear_to_srgb(m), bits))
     return out
 
 
@@ -173,16 +154,11 @@ def exr_channels(ball, shadow, width: int, height: int) -> dict[str, np.ndarray]
     # Only the ball's window is computed; the rest of each plane is the zeros it starts as.
     planes = {name: np.zeros((height, width), np.float16) for name in ("ball.R", "ball.G", "ball.B", "ball.A")}
     z = np.zeros((height, width), np.float32)
-    h, w = ball.rgba.shape[:2]
-    win = _clip_window(ball.x0, ball.y0, h, w, width, height) if h and w else None
-    if win is not None:
-        dst, src = win
-        rgba = ball.rgba[src]
-        a = np.clip(rgba[..., 3], 0.0, 1.0)
-        for c, name in enumerate(("ball.R", "ball.G", "ball.B")):
-            planes[name][dst] = np.clip(rgba[..., c], 0.0, None) * a
-        planes["ball.A"][dst] = a
-        z[dst] = np.where(a > 0, ball.depth[src], 0.0)
+    a = np.clip(ball.rgba[..., 3], 0.0, 1.0)
+    for c, name in enumerate(("ball.R", "ball.G", "ball.B")):
+        ball.window.paste(planes[name], np.clip(ball.rgba[..., c], 0.0, None) * a)
+    ball.window.paste(planes["ball.A"], a)
+    ball.window.paste(z, np.where(a > 0, ball.depth, 0.0))
     planes["shadow.Y"] = shadow_matte(shadow, width, height, None).astype(np.float16)
     planes["depth.Z"] = z
     return planes

@@ -26,6 +26,7 @@ from bouncecomp.render import (
     render_ball_crop,
     render_ball_sequence,
 )
+from bouncecomp.render.composite import Window
 
 BALL = Ball(name="test", radius=0.05, mass=0.1, restitution=0.7, color=(0.6, 0.2, 0.1),
             secondary_color=(0.6, 0.2, 0.1))
@@ -199,6 +200,20 @@ def test_over_mixes_in_linear_light():
     layer = np.array([[[1.0, 1.0, 1.0, 0.5]]], np.float32)
     # half white over black is linear 0.5, which sRGB encodes as 188, not 128
     assert over(plate, layer)[0, 0, 0] == 188
+
+
+def test_window_paste_clips_to_the_frame_and_an_empty_window_adds_nothing():
+    frame = np.zeros((4, 5), np.int64)
+    crop = np.arange(1, 10).reshape(3, 3)
+    Window.of(crop, 3, -1).paste(frame, crop)  # over the right and top edges: only what lands inside
+    np.testing.assert_array_equal(frame, [[0, 0, 0, 4, 5], [0, 0, 0, 7, 8], [0] * 5, [0] * 5])
+    inner = np.zeros((2, 2), np.int64)
+    Window.of(crop, 3, -1).paste(inner, crop, at=Window(2, 0, 2, 2))  # into an array covering a window
+    np.testing.assert_array_equal(inner, [[0, 4], [0, 7]])
+    assert Window(9, 9, 2, 2).clip(5, 4).empty
+    empty = Window(0, 0, 0, 0)
+    assert empty.union(Window(1, 2, 3, 4)) == Window(1, 2, 3, 4) == Window(1, 2, 3, 4).union(empty)
+    assert Window(0, 0, 2, 2).union(Window(3, 1, 1, 2)) == Window(0, 0, 4, 3)
 
 
 def test_requested_platform_precedence(monkeypatch):

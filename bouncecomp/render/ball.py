@@ -30,6 +30,7 @@ with +y up, so its pose in that world is diag(1, -1, -1).
 """
 from __future__ import annotations
 
+import functools
 import hashlib
 import math
 from collections.abc import Iterator
@@ -40,7 +41,7 @@ import numpy as np
 from ..camera import Intrinsics
 from ..config import Ball, RenderSettings
 from . import context
-from .composite import decode_srgb8, encode_srgb8
+from .composite import Window, decode_srgb8, encode_srgb8
 from . import shadow as shadows
 from .lighting import LightRig, default_rig, direction_pose
 from .scene import SceneDepth
@@ -98,12 +99,15 @@ class BallCrop:
     def empty(cls) -> BallCrop:
         return cls(np.zeros((0, 0, 4), np.float32), np.zeros((0, 0), np.float32), 0, 0)
 
+    @property
+    def window(self) -> Window:
+        return Window.of(self.depth, self.x0, self.y0)
+
     def paste(self, width: int, height: int) -> BallLayer:
         """The full-size layer of a ``width`` x ``height`` photo."""
         layer = BallLayer.empty(width, height)
-        h, w = self.depth.shape
-        layer.rgba[self.y0:self.y0 + h, self.x0:self.x0 + w] = self.rgba
-        layer.depth[self.y0:self.y0 + h, self.x0:self.x0 + w] = self.depth
+        self.window.paste(layer.rgba, self.rgba)
+        self.window.paste(layer.depth, self.depth)
         return layer
 
 
@@ -125,11 +129,14 @@ class ShadowCrop:
     def empty(cls) -> ShadowCrop:
         return cls(np.ones((0, 0), np.float32), 0, 0)
 
+    @property
+    def window(self) -> Window:
+        return Window.of(self.matte, self.x0, self.y0)
+
     def paste(self, width: int, height: int) -> np.ndarray:
         """(height, width) float32 full-size matte."""
         out = np.ones((height, width), np.float32)
-        h, w = self.matte.shape
-        out[self.y0:self.y0 + h, self.x0:self.x0 + w] = self.matte
+        self.window.paste(out, self.matte)
         return out
 
 
@@ -144,50 +151,26 @@ def composite_frame(plate: np.ndarray, ball: BallCrop, shadow: ShadowCrop) -> np
     plate = np.asarray(plate)
     if plate.ndim != 3 or plate.shape[2] != 3 or plate.dtype != np.uint8:
         raise ValueError(f"plate must be (H, W, 3) uint8, got {plate.shape} {plate.dtype}")
-    H, W = plate.shape[:2]
     out = plate.copy()
-    bh, bw = ball.depth.shape
-    sh, sw = shadow.matte.shape
-    win = _union((ball.x0, ball.y0, bw, bh) if bh and bw else None,
-                 (shadow.x0, shadow.y0, sw, sh) if sh and sw else None)
-    if win is None:
+    win = ball.window.union(shadow.window).clip(plate.shape[1], plate.shape[0])
+    if win.empty:
         return out
-    x0, y0 = max(win[0], 0), max(win[1], 0)
-    x1, y1 = min(win[0] + win[2], W), min(win[1] + win[3], H)
-    if x1 <= x0 or y1 <= y0:
-        return out
-    win = (x0, y0, x1 - x0, y1 - y0)
-    matte = np.ones((win[3], win[2]), np.float32)
-    rgba = np.zeros((win[3], win[2], 4), np.float32)
-    if sh and sw:
-        _paste_into(matte, shadow.matte, shadow.x0 - x0, shadow.y0 - y0)
-    if bh and bw:
-        _paste_into(rgba, ball.rgba, ball.x0 - x0, ball.y0 - y0)
-    region = plate[y0:y1, x0:x1]
+    matte = np.ones((win.h, win.w), np.float32)
+    rgba = np.zeros((win.h, win.w, 4), np.float32)
+    shadow.window.paste(matte, shadow.matte, win)
+    ball.window.paste(rgba, ball.rgba, win)
+    region = plate[win.slices()]
     a = np.clip(rgba[..., 3:], 0.0, 1.0)
     lin = decode_srgb8(region) * np.clip(matte, 0.0, 1.0)[..., None]
     mixed = rgba[..., :3] * a + lin * (1.0 - a)
     touched = ((matte < 1.0) | (a[..., 0] > 0))[..., None]
-    out[y0:y1, x0:x1] = np.where(touched, encode_srgb8(mixed), region)
+    out[win.slices()] = np.where(touched, encode_srgb8(mixed), region)
     return out
-
-
-def _paste_into(dst: np.ndarray, src: np.ndarray, dx: int, dy: int) -> None:
-    """Copy ``src`` into ``dst`` with its top-left corner at (dx, dy), clipped to ``dst``."""
-    h, w = src.shape[:2]
-    ys, xs = max(0, -dy), max(0, -dx)
-    ye, xe = min(h, dst.shape[0] - dy), min(w, dst.shape[1] - dx)
-    if ye > ys and xe > xs:
-        dst[dy + ys:dy + ye, dx + xs:dx + xe] = src[ys:ye, xs:xe]
 
 
 # ---------------------------------------------------------------------------
 # Windows
 # ---------------------------------------------------------------------------
-Window = tuple[int, int, int, int]
-"""(x0, y0, w, h) pixels of the photo."""
-
-
 def _window(center, radius: float, K: Intrinsics) -> Window | None:
     """The ball's render window inside the image, None when the ball cannot be seen.
 
@@ -200,7 +183,7 @@ def _window(center, radius: float, K: Intrinsics) -> Window | None:
         return None
     bounds = sphere_image_bounds(center, radius, K)
     if bounds is None:  # straddles the camera plane: the image of the ball is unbounded
-        return 0, 0, K.width, K.height
+        return Window(0, 0, K.width, K.height)
     u0, u1, v0, v1 = bounds
     x0 = max(0, math.floor(u0) - _MARGIN_PX)
     y0 = max(0, math.floor(v0) - _MARGIN_PX)
@@ -208,24 +191,8 @@ def _window(center, radius: float, K: Intrinsics) -> Window | None:
     y1 = min(K.height, math.ceil(v1) + 1 + _MARGIN_PX)
     if x1 <= x0 or y1 <= y0:
         return None
-    return x0, y0, x1 - x0, y1 - y0
+    return Window(x0, y0, x1 - x0, y1 - y0)
 
-
-def _union(*windows: Window | None) -> Window | None:
-    wins = [w for w in windows if w is not None]
-    if not wins:
-        return None
-    x0 = min(w[0] for w in wins)
-    y0 = min(w[1] for w in wins)
-    x1 = max(w[0] + w[2] for w in wins)
-    y1 = max(w[1] + w[3] for w in wins)
-    return x0, y0, x1 - x0, y1 - y0
-
-
-def _slice(inner: Window, outer: Window, s: int) -> tuple[slice, slice]:
-    """Rows and columns of ``inner`` inside an array covering ``outer``, at ``s`` samples per pixel."""
-    dy, dx = inner[1] - outer[1], inner[0] - outer[0]
-    return slice(dy * s, (dy + inner[3]) * s), slice(dx * s, (dx + inner[2]) * s)
 
 
 # ---------------------------------------------------------------------------
@@ -339,20 +306,19 @@ class _Stage:
     # -- passes -------------------------------------------------------------
     def _aim(self, K: Intrinsics, win: Window, s: int, znear: float, zfar: float, platform: str):
         """Point the camera at window ``win`` of K at ``s`` samples per pixel; return the sized renderer."""
-        x0, y0, w, h = win
-        Kw = K.cropped(x0, y0, w, h).scaled(w * s, h * s)
+        Kw = K.cropped(win.x0, win.y0, win.w, win.h).scaled(win.w * s, win.h * s)
         cam = self.camera
         # pyrender's cx, cy count from the pixel edge, ours from the first pixel's centre.
         cam.fx, cam.fy, cam.cx, cam.cy = Kw.fx, Kw.fy, Kw.cx + 0.5, Kw.cy + 0.5
         cam.znear, cam.zfar = znear, zfar
-        return context.get_renderer(w * s, h * s, platform)
+        return context.get_renderer(win.w * s, win.h * s, platform)
 
     def mesh_depth(self, K: Intrinsics, platform: str) -> SceneDepth:
         """The scene mesh rendered once to a depth image of K's size (cached per mesh and camera)."""
         key = (K.fx, K.fy, K.cx, K.cy, K.width, K.height)
         if key not in self.depths:
             # A near plane of 2 cm keeps 24-bit depth steps under a millimetre out to 8 m.
-            renderer = self._aim(K, (0, 0, K.width, K.height), 1, 0.02, self.scene_far, platform)
+            renderer = self._aim(K, Window(0, 0, K.width, K.height), 1, 0.02, self.scene_far, platform)
             self._show(None, occluder=True)
             z = renderer.render(self.scene, self.pr.RenderFlags.DEPTH_ONLY)
             self.depths[key] = SceneDepth(np.array(z, np.float32), K)
@@ -420,7 +386,8 @@ def render_frame(K: Intrinsics, positions, orientations, ball: Ball, scene_mesh:
     rig = lights or default_rig()
     finite = np.isfinite(centers).all(axis=1)
     wins = [_window(c, r, K) for c in centers]
-    ball_box = _union(*wins)
+    seen = [w for w in wins if w is not None]
+    ball_box = functools.reduce(Window.union, seen) if seen else None
 
     stage = None
     if scene_depth is None and scene_mesh is not None:
@@ -442,8 +409,9 @@ def render_frame(K: Intrinsics, positions, orientations, ball: Ball, scene_mesh:
     if shadow_box is not None:
         # One sample per pixel: the shadow is soft by construction (its penumbra spans
         # pixels), so supersampling it would cost s^2 for edges no one sees.
-        x0, y0, w, h = shadow_box
-        P, N, valid = shadows.receivers(scene_depth.sample(K, shadow_box, 1), K.cropped(x0, y0, w, h))
+        x0, y0 = shadow_box.x0, shadow_box.y0
+        P, N, valid = shadows.receivers(scene_depth.sample(K, shadow_box, 1),
+                                        K.cropped(x0, y0, shadow_box.w, shadow_box.h))
         acc = np.zeros(P.shape[:2], np.float32)
         for c in centers:
             acc += shadows.shadow_matte(P, N, valid, c, r, rig, light_angle) if np.isfinite(c).all() else 1.0
@@ -465,10 +433,9 @@ def _tight(matte: np.ndarray, x0: int, y0: int) -> ShadowCrop:
 def _render_ball(stage: _Stage, K: Intrinsics, centers, quats, wins, ball_box: Window,
                  scene: SceneDepth | None, ball: Ball, s: int, rig: LightRig, platform: str) -> BallCrop:
     """The N sub-frames of the ball, each in its own window, cut by the scene and averaged in linear light."""
-    bx0, by0, bw, bh = ball_box
-    alpha = np.zeros((bh, bw))
-    premult = np.zeros((bh, bw, 3))
-    zsum = np.zeros((bh, bw))
+    alpha = np.zeros((ball_box.h, ball_box.w))
+    premult = np.zeros((ball_box.h, ball_box.w, 3))
+    zsum = np.zeros((ball_box.h, ball_box.w))
     r = float(ball.radius)
     stage.set_lights(rig)
     for c, q, win in zip(centers, quats, wins):
@@ -486,7 +453,7 @@ def _render_ball(stage: _Stage, K: Intrinsics, centers, quats, wins, ball_box: W
         z = np.where(ball_z > 0, ball_z, np.float32(c[2]))
         if scene is not None:
             cover = cover * (1.0 - scene.hidden(K, win, s, z, OCCLUSION_TOLERANCE * z + 0.002))
-        rows, cols = _slice(win, ball_box, 1)
+        rows, cols = win.slices(ball_box)
         alpha[rows, cols] += block_mean(cover, s)
         premult[rows, cols] += block_mean(rgb * cover[..., None], s)
         zsum[rows, cols] += block_mean(z * cover, s)
@@ -494,7 +461,7 @@ def _render_ball(stage: _Stage, K: Intrinsics, centers, quats, wins, ball_box: W
     safe = np.where(seen, alpha, 1.0)
     rgba = np.concatenate([premult / safe[..., None], (alpha / len(centers))[..., None]], axis=-1) * seen[..., None]
     depth = np.where(seen, zsum / safe, 0.0)
-    return BallCrop(np.clip(rgba, 0.0, 1.0).astype(np.float32), depth.astype(np.float32), bx0, by0)
+    return BallCrop(np.clip(rgba, 0.0, 1.0).astype(np.float32), depth.astype(np.float32), ball_box.x0, ball_box.y0)
 
 
 def render_ball(K: Intrinsics, position, orientation, ball: Ball, scene_mesh: SceneMesh = None,

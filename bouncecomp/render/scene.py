@@ -30,19 +30,19 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..camera import Intrinsics
+from .composite import Window
 
 PROBE_SIDE = 480
 """Long side in pixels of the small copy the shadow window is found with."""
 
 
-def supersample_positions(K: Intrinsics, win, s: int) -> tuple[np.ndarray, np.ndarray]:
-    """(w s,) u and (h s,) v photo-pixel coordinates of the supersamples of window (x0, y0, w, h).
+def supersample_positions(K: Intrinsics, win: Window, s: int) -> tuple[np.ndarray, np.ndarray]:
+    """(w s,) u and (h s,) v photo-pixel coordinates of the supersamples of photo window ``win``.
 
     Sample i of pixel x sits at x - 0.5 + (i + 0.5) / s: the centres of an s x s grid over the pixel's area.
     """
-    x0, y0, w, h = win
-    u = x0 - 0.5 + (np.arange(w * s) + 0.5) / s
-    v = y0 - 0.5 + (np.arange(h * s) + 0.5) / s
+    u = win.x0 - 0.5 + (np.arange(win.w * s) + 0.5) / s
+    v = win.y0 - 0.5 + (np.arange(win.h * s) + 0.5) / s
     return u, v
 
 
@@ -74,7 +74,7 @@ class SceneDepth:
         Kd = self.K
         return Kd.fx * (u - K.cx) / K.fx + Kd.cx, Kd.fy * (v - K.cy) / K.fy + Kd.cy
 
-    def sample(self, K: Intrinsics, win, s: int = 1) -> np.ndarray:
+    def sample(self, K: Intrinsics, win: Window, s: int = 1) -> np.ndarray:
         """(h s, w s) float32 depth at the supersamples of photo window ``win`` (nearest pixel; 0 = none)."""
         u, v = supersample_positions(K, win, s)
         ud, vd = self._to_depth_pixels(K, u, v)
@@ -85,7 +85,7 @@ class SceneDepth:
                    | ((vd < -0.5) | (vd > self.K.height - 0.5))[:, None])
         return np.where(outside, 0.0, out).astype(np.float32)
 
-    def hidden(self, K: Intrinsics, win, s: int, ball_z: np.ndarray, eps: np.ndarray | float) -> np.ndarray:
+    def hidden(self, K: Intrinsics, win: Window, s: int, ball_z: np.ndarray, eps: np.ndarray | float) -> np.ndarray:
         """(h s, w s) share in [0, 1] of each ball supersample that the scene hides.
 
         ball_z: (h s, w s) metres of the ball's surface at the supersamples of

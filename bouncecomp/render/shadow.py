@@ -43,6 +43,7 @@ import math
 import numpy as np
 
 from ..camera import Intrinsics
+from .composite import Window
 from .sphere import sphere_image_bounds
 
 AO_REACH = 5.0
@@ -244,8 +245,8 @@ def _box_of(uv: np.ndarray) -> tuple[float, float, float, float] | None:
 
 
 def shadow_window(K: Intrinsics, centers: np.ndarray, radius: float, to_light, light_angle: float,
-                  probe_z: np.ndarray, probe_K: Intrinsics) -> tuple[int, int, int, int] | None:
-    """(x0, y0, w, h) pixels of the photo the shadows of balls at ``centers`` (N, 3) can darken, or None.
+                  probe_z: np.ndarray, probe_K: Intrinsics) -> Window | None:
+    """The window of the photo the shadows of balls at ``centers`` (N, 3) can darken, or None.
 
     The union over the N positions of (a) the footprint of the shadow cone:
     rays from the ball's outline tilted outwards by the light's angular radius
@@ -293,7 +294,7 @@ def shadow_window(K: Intrinsics, centers: np.ndarray, radius: float, to_light, l
     y1 = min(K.height, math.ceil(b[:, 3].max()) + 1)
     if x1 <= x0 or y1 <= y0:
         return None
-    return x0, y0, x1 - x0, y1 - y0
+    return Window(x0, y0, x1 - x0, y1 - y0)
 
 
 def _surface_within(center: np.ndarray, reach: float, box, probe_z: np.ndarray, probe_K: Intrinsics,

@@ -99,17 +99,13 @@ def _tint(rgba: np.ndarray, color_srgb: np.ndarray) -> np.ndarray:
 
 def _darken(canvas: np.ndarray, crop: ShadowCrop, strength: float) -> None:
     """Multiply ``canvas`` (H, W, 3) uint8 sRGB in place by a faded copy of the matte, in linear light."""
-    h, w = crop.matte.shape
-    if not (h and w):
+    win = crop.window.clip(canvas.shape[1], canvas.shape[0])
+    m = np.clip(crop.matte[win.slices(crop.window)], 0.0, 1.0)
+    if (m >= 1.0).all():  # also when the shadow falls outside the canvas
         return
-    H, W = canvas.shape[:2]
-    y1, x1 = min(crop.y0 + h, H), min(crop.x0 + w, W)
-    m = np.clip(crop.matte[: y1 - crop.y0, : x1 - crop.x0], 0.0, 1.0)
-    if (m >= 1.0).all():
-        return
-    region = canvas[crop.y0:y1, crop.x0:x1]
+    region = canvas[win.slices()]
     factor = (1.0 - strength * (1.0 - m))[..., None]
-    canvas[crop.y0:y1, crop.x0:x1] = np.where(factor < 1.0, encode_srgb8(decode_srgb8(region) * factor), region)
+    canvas[win.slices()] = np.where(factor < 1.0, encode_srgb8(decode_srgb8(region) * factor), region)
 
 
 def _draw_path(canvas: np.ndarray, uv: np.ndarray, seen: np.ndarray, first: int, last: int) -> None:
@@ -186,8 +182,7 @@ def strobe_image(plate: np.ndarray, balls: Sequence[BallCrop], shadows: Sequence
         order = np.lexsort((np.arange(len(shown)), -d))  # far first; ties keep time order
     for j in order:
         b = balls[shown[j]]
-        h, w = b.rgba.shape[:2]
-        y1, x1 = min(b.y0 + h, H), min(b.x0 + w, W)
-        crop = _tint(b.rgba[: y1 - b.y0, : x1 - b.x0], colors[j])
-        canvas[b.y0:y1, b.x0:x1] = over(canvas[b.y0:y1, b.x0:x1], crop)
+        win = b.window.clip(W, H)
+        crop = _tint(b.rgba[win.slices(b.window)], colors[j])
+        canvas[win.slices()] = over(canvas[win.slices()], crop)
     return canvas, shown
