@@ -266,6 +266,26 @@ def render_cmd(
         err.print(f"[bold green]done[/] {len(result.frames)} frames -> {folder}/")
 
 
+@app.command("place", help="Place the throw by pointing at the photo: a local page (127.0.0.1 only) that draws "
+                           "the trajectory as you click a start and drag an aim, renders the shot as `render` "
+                           "would and gives its command line. Ctrl-C stops it.")
+@shot_options
+def place_cmd(
+    photo: Annotated[Path, typer.Argument(help="The photo (JPEG, PNG, WebP, TIFF, BMP).", show_default=False)],
+    *,
+    out_dir: Annotated[Path, typer.Option("--out", "-o", help="Output root of the page's renders; each shot goes to OUT/<stem>/.")] = Path("out"),
+    port: Annotated[Optional[int], typer.Option(help="Port on 127.0.0.1 [default: a free one].")] = None,
+    browser: Annotated[bool, typer.Option("--browser/--no-browser", help="Open the page in the default browser.")] = True,
+    shot: dict,
+) -> None:
+    _setup_logging(False)
+    with _boundary():
+        from .place import serve
+
+        serve(photo, shot, lambda options: build_config(options, photo)[0], out_dir=out_dir, port=port,
+              open_browser=browser, say=err.print)
+
+
 @app.command("presets", help="List the ball and surface presets.")
 def presets_cmd() -> None:
     from .config import load_ball, load_surface, preset_names

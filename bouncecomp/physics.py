@@ -162,8 +162,14 @@ def _silenced_c_output():
             os.close(fd)
 
 
-class _World:
-    """A pybullet DIRECT client holding the static scene; closed on exit."""
+class World:
+    """A pybullet DIRECT client holding the static scene; closed on exit.
+
+    ``simulate`` makes one per call; a caller that throws many balls into one scene
+    (``bouncecomp place``) keeps one and passes it in: each throw adds its ball and
+    removes it again, which gives the same trajectory bit for bit and skips building
+    the mesh (most of a throw's time at 1280x720).
+    """
 
     def __init__(self, geo: SceneGeometry, settings: PhysicsSettings):
         with _silenced_c_output():
@@ -236,7 +242,7 @@ class _World:
         return hit[2] if hit[0] in self.bodies else None
 
 
-def place_ball(world: _World, body: int, launch: Launch, radius: float) -> Launch:
+def place_ball(world: World, body: int, launch: Launch, radius: float) -> Launch:
     """Move a ball that starts inside or behind geometry towards the camera along its ray."""
     notes = list(launch.notes)
     p = launch.position.copy()
@@ -264,8 +270,10 @@ def place_ball(world: _World, body: int, launch: Launch, radius: float) -> Launc
 
 
 def simulate(geo: SceneGeometry, ball: Ball, surface: Surface, launch: Launch,
-             settings: PhysicsSettings) -> tuple[Trajectory, Launch]:
+             settings: PhysicsSettings, *, world: Optional[World] = None) -> tuple[Trajectory, Launch]:
     """Run the throw for ``settings.duration`` seconds; one sample per sub-step (t = 0 included).
+
+    ``world``: a ``World`` of ``geo`` kept between calls (see ``World``); default: a fresh one.
 
     Quadratic air drag F = -1/2 rho C_d A |v| v is applied at every sub-step.
     (Buoyancy is left out on purpose: preset masses are of the ball's shell, and the
@@ -273,11 +281,15 @@ def simulate(geo: SceneGeometry, ball: Ball, surface: Surface, launch: Launch,
     """
     if settings.duration <= 0 or settings.substep_hz <= 0:
         raise InputError("--duration and the sub-step rate must be positive")
+    if world is None:
+        with World(geo, settings) as fresh:
+            return simulate(geo, ball, surface, launch, settings, world=fresh)
     steps = int(round(settings.duration * settings.substep_hz))
     drag_k = 0.5 * settings.air_density * ball.drag_coefficient * ball.area
-    with _World(geo, settings) as world:
-        c = world.c
-        body = world.add_ball(ball, surface, launch.position)
+    c = world.c
+    c.setTimeStep(1.0 / settings.substep_hz)
+    body = world.add_ball(ball, surface, launch.position)
+    try:
         launch = place_ball(world, body, launch, ball.radius)
         c.resetBaseVelocity(body, launch.velocity.tolist(), launch.spin.tolist())
         pos = np.empty((steps + 1, 3))
@@ -313,6 +325,8 @@ def simulate(geo: SceneGeometry, ball: Ball, surface: Surface, launch: Launch,
                 c.applyExternalForce(body, -1, (-drag_k * speed * v).tolist(), centre, c.WORLD_FRAME)
             c.stepSimulation()
             record(i)
+    finally:
+        c.removeBody(body)  # the world is the scene again, for the next throw
     t = np.arange(steps + 1) / settings.substep_hz
     meta = {"stage": "physics", "substep_hz": settings.substep_hz,
             "contact_correction_m": round(float(max(corrections)), 5)}

@@ -22,7 +22,7 @@ from .depth import DepthMap, get_backend, resolve_name
 from .errors import InputError
 from .geometry import SceneGeometry, Upright, scene_geometry
 from .image import Photo, load_photo, photo_intrinsics, working_copy
-from .physics import Launch, resolve_throw, simulate
+from .physics import Launch, World, resolve_throw, simulate
 from .render.ball import BallCrop, ShadowCrop
 from .render.lighting import LightRig
 from .trajectory import Trajectory, pixel_track
@@ -215,14 +215,51 @@ def estimate_depth(photo: str | Path | Photo, config: Optional[ShotConfig] = Non
     return photo, backend.estimate(photo.rgb, K, cfg.camera)
 
 
-def compose(photo: str | Path | Photo, config: Optional[ShotConfig] = None, *,
-            on_stage: Optional[StageCallback] = None, render: bool = True) -> Shot:
-    """Run every stage of one shot in memory and return the Shot.
+@dataclass
+class Scene:
+    """What every throw into one photo shares: the photo, its camera, depth and geometry.
 
-    ``on_stage(name, seconds)`` is called as each stage finishes (for progress display).
-    ``render=False`` stops after the trajectory (no ball frames), for callers that only
-    need the motion.
+    It depends only on the photo and the scene settings (``SCENE_SETTINGS``), not on the
+    throw, the ball or ``resim``: ``bouncecomp place`` estimates it once and throws into it
+    many times (``throw_into``).
     """
+
+    config: ShotConfig
+    """The config the scene was estimated with (its photo resolved to an absolute path)."""
+    photo: Photo
+    work: np.ndarray
+    """(h, w, 3) uint8: the processed copy of the photo (the photo itself below depth.max_side)."""
+    scale: float
+    """Processed width over full width (1.0 when the photo is processed at full size)."""
+    intrinsics: Intrinsics
+    """Of the full-size photo."""
+    work_intrinsics: Intrinsics
+    """Of the processed copy."""
+    camera: CameraUsed
+    depth_backend: str
+    """The backend actually used (``auto`` resolved)."""
+    raw_depth: DepthMap
+    """The backend's depth, before the geometry made it consistent with the upright floor."""
+    depth: DepthMap
+    """The depth the geometry made consistent with its floor (what occlusion and shadows use)."""
+    geometry: SceneGeometry
+    timings: dict[str, float] = field(default_factory=dict)
+    notes: list[str] = field(default_factory=list)
+
+
+SCENE_SETTINGS = ("camera", "depth", "geometry", "seed")
+"""The ShotConfig fields a Scene depends on (and physics.gravity, which holds the floor upright)."""
+
+
+def same_scene(a: ShotConfig, b: ShotConfig) -> bool:
+    """Whether a scene estimated with ``a`` is the scene of ``b`` (the throw, ball and resim may differ)."""
+    return (all(getattr(a, name) == getattr(b, name) for name in SCENE_SETTINGS)
+            and a.physics.gravity == b.physics.gravity)
+
+
+def estimate_scene(photo: str | Path | Photo, config: Optional[ShotConfig] = None, *,
+                   on_stage: Optional[StageCallback] = None) -> Scene:
+    """The stages before the throw: load, calibrate, depth, geometry (``on_stage`` as in ``compose``)."""
     cfg = (config or ShotConfig()).validate()
     timings: dict[str, float] = {}
     notes: list[str] = []
@@ -240,7 +277,6 @@ def compose(photo: str | Path | Photo, config: Optional[ShotConfig] = None, *,
     notes += list(photo.notes)
     K = photo_intrinsics(photo.width, photo.height, photo.focal_35mm, cfg.camera)
     work, scale = working_copy(photo.rgb, cfg.depth.max_side)
-    Kw = K if scale == 1.0 else K.scaled(work.shape[1], work.shape[0])
     if scale != 1.0:
         notes.append(f"photo {photo.width}x{photo.height} is processed at {work.shape[1]}x{work.shape[0]}; "
                      "the output keeps the full resolution")
@@ -269,10 +305,31 @@ def compose(photo: str | Path | Photo, config: Optional[ShotConfig] = None, *,
     if geo.gravity_source == "pitch":
         notes.append(f"no floor found: gravity from --pitch {camera.settings.pitch_or_level:g} deg")
     done("geometry", t0)
+    return Scene(cfg, photo, work, scale, K, Kw, camera, backend_name, raw_depth, depth, geo, timings, notes)
 
+
+def throw_into(scene: Scene, config: ShotConfig, *, world: Optional[World] = None,
+               on_stage: Optional[StageCallback] = None) -> Shot:
+    """The stages after the scene: physics and resim. The Shot it returns has no ball frames yet
+    (``render_shot`` adds them). ``config`` must be ``scene``'s but for the throw, ball, surface,
+    physics, render, export and resim settings (``same_scene``). ``world``: a ``physics.World`` of
+    ``scene.geometry`` kept between throws (the same trajectory, without rebuilding the mesh)."""
+    cfg = replace(config.validate(), photo=scene.config.photo)
+    if not same_scene(scene.config, cfg):
+        raise ValueError("the config's scene settings differ from those the scene was estimated with")
+    _check_throw_fits(cfg, scene.photo)
+    timings = dict(scene.timings)
+    notes = list(scene.notes)
+
+    def done(name: str, t0: float):
+        timings[name] = time.perf_counter() - t0
+        if on_stage:
+            on_stage(name, timings[name])
+
+    Kw, geo, depth = scene.work_intrinsics, scene.geometry, scene.depth
     t0 = time.perf_counter()
-    launch = resolve_throw(_throw_in_working_pixels(cfg, scale), Kw, depth.z, cfg.ball, geo.floor)
-    simulated, launch = simulate(geo, cfg.ball, cfg.surface, launch, cfg.physics)
+    launch = resolve_throw(_throw_in_working_pixels(cfg, scene.scale), Kw, depth.z, cfg.ball, geo.floor)
+    simulated, launch = simulate(geo, cfg.ball, cfg.surface, launch, cfg.physics, world=world)
     notes += list(launch.notes)
     done("physics", t0)
 
@@ -281,8 +338,9 @@ def compose(photo: str | Path | Photo, config: Optional[ShotConfig] = None, *,
     if cfg.resim != "off":
         from .resim.resimulate import resimulate  # torch and the networks only when asked for
 
-        final, geo, depth, resim_info = resimulate(cfg, work, Kw, depth, geo, launch, simulated, raw=raw_depth,
-                                                   upright=camera.upright, camera=camera.settings)
+        final, geo, depth, resim_info = resimulate(cfg, scene.work, Kw, depth, geo, launch, simulated,
+                                                   raw=scene.raw_depth, upright=scene.camera.upright,
+                                                   camera=scene.camera.settings)
         notes.append(f"re-simulation {cfg.resim}: " + ", ".join(f"{k} {v}" for k, v in resim_info.items()
                                                                  if k != "mode"))
     done("resim", t0)
@@ -290,13 +348,31 @@ def compose(photo: str | Path | Photo, config: Optional[ShotConfig] = None, *,
     fps = cfg.export.fps
     frames = final.resample(fps, cfg.physics.duration)
     sim_frames = simulated.resample(fps, cfg.physics.duration)
-    shot = Shot(cfg, photo, K, depth, Kw, backend_name, geo, camera, launch, simulated, final, frames, sim_frames,
-                resim=resim_info, timings=timings, notes=notes)
-    if render:
-        t0 = time.perf_counter()
-        _render_layers(shot, final)
-        done("render", t0)
+    return Shot(cfg, scene.photo, scene.intrinsics, depth, Kw, scene.depth_backend, geo, scene.camera, launch,
+                simulated, final, frames, sim_frames, resim=resim_info, timings=timings, notes=notes)
+
+
+def render_shot(shot: Shot, *, on_stage: Optional[StageCallback] = None) -> Shot:
+    """The render stage: fill the shot's ball and shadow layers (from one thread only: see render/context.py)."""
+    t0 = time.perf_counter()
+    _render_layers(shot, shot.trajectory)
+    shot.timings["render"] = time.perf_counter() - t0
+    if on_stage:
+        on_stage("render", shot.timings["render"])
     return shot
+
+
+def compose(photo: str | Path | Photo, config: Optional[ShotConfig] = None, *,
+            on_stage: Optional[StageCallback] = None, render: bool = True) -> Shot:
+    """Run every stage of one shot in memory and return the Shot.
+
+    ``on_stage(name, seconds)`` is called as each stage finishes (for progress display).
+    ``render=False`` stops after the trajectory (no ball frames), for callers that only
+    need the motion.
+    """
+    cfg = (config or ShotConfig()).validate()
+    shot = throw_into(estimate_scene(photo, cfg, on_stage=on_stage), cfg, on_stage=on_stage)
+    return render_shot(shot, on_stage=on_stage) if render else shot
 
 
 def _render_layers(shot: Shot, final: Trajectory) -> None:
