@@ -11,7 +11,8 @@ import pytest
 from bouncecomp.depth.learned import weights_available
 from bouncecomp.resim.resimulate import models_available
 
-ABOVE = ("bouncecomp.synth", "bouncecomp.evaluate", "bouncecomp.training", "bouncecomp.cli", "bouncecomp.batch")
+ABOVE = ("bouncecomp.synth", "bouncecomp.evaluate", "bouncecomp.training", "bouncecomp.cli", "bouncecomp.batch",
+         "bouncecomp.place")
 STAGES = ("bouncecomp.calibrate", "bouncecomp.depth", "bouncecomp.depth.learned", "bouncecomp.depth.net",
           "bouncecomp.depth.prior", "bouncecomp.depth.file", "bouncecomp.geometry", "bouncecomp.physics",
           "bouncecomp.resim.resimulate", "bouncecomp.render.ball", "bouncecomp.export", "bouncecomp.pipeline")
