@@ -186,6 +186,17 @@ def test_presets_and_help():
     assert r.exit_code == 0 and "Examples" in r.output
 
 
+def test_python_dash_m_runs_the_same_command_line():
+    import subprocess
+    import sys
+
+    r = subprocess.run([sys.executable, "-m", "bouncecomp", "presets"], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0 and "tennis" in r.stdout
+    r = subprocess.run([sys.executable, "-m", "bouncecomp", "no-such-photo.jpg"], capture_output=True, text=True,
+                       timeout=120)
+    assert r.returncode == 2 and "no-such-photo.jpg" in r.stderr and "Traceback" not in r.stderr
+
+
 @pytest.mark.skipif(real_nyu_dir() is None, reason="the real NYU samples are not beside this checkout")
 def test_file_backend_on_real_nyu_lands_on_the_floor(tmp_path):
     nyu = real_nyu_dir()
