@@ -18,11 +18,8 @@ means what its source measured:
 """
 from __future__ import annotations
 
-import contextlib
 import logging
 import math
-import os
-import sys
 from dataclasses import dataclass
 
 import numpy as np
@@ -33,6 +30,7 @@ from .camera import Intrinsics, project, unproject
 from .config import Ball, PhysicsSettings, Surface, Throw
 from .errors import InputError, ShotError
 from .geometry import Plane, SceneGeometry
+from .quiet import c_output_silenced
 from .trajectory import Trajectory
 
 log = logging.getLogger("bouncecomp")
@@ -139,29 +137,6 @@ def resolve_throw(throw: Throw, K: Intrinsics, depth_z: np.ndarray, ball: Ball,
     return Launch(start, d / n * throw.speed, np.asarray(throw.spin, dtype=np.float64))
 
 
-@contextlib.contextmanager
-def _silenced_c_output():
-    """pybullet's C code prints its build time and "argv[0]=" straight to the process's
-    stdout/stderr on import and connect, which would corrupt ``--json`` output."""
-    try:
-        sys.stdout.flush()
-        sys.stderr.flush()
-        saved = os.dup(1), os.dup(2)
-    except (OSError, ValueError):  # no real file descriptors (embedded, some test runners)
-        yield
-        return
-    devnull = os.open(os.devnull, os.O_WRONLY)
-    try:
-        os.dup2(devnull, 1)
-        os.dup2(devnull, 2)
-        yield
-    finally:
-        os.dup2(saved[0], 1)
-        os.dup2(saved[1], 2)
-        for fd in (*saved, devnull):
-            os.close(fd)
-
-
 class World:
     """A pybullet DIRECT client holding the static scene; closed on exit.
 
@@ -172,7 +147,7 @@ class World:
     """
 
     def __init__(self, geo: SceneGeometry, settings: PhysicsSettings):
-        with _silenced_c_output():
+        with c_output_silenced():
             import pybullet
             from pybullet_utils.bullet_client import BulletClient
 

@@ -14,8 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-import bouncecomp.depth.file  # noqa: F401  (sets OPENCV_IO_ENABLE_OPENEXR before cv2 loads)
-import cv2  # after the line above, on purpose
+import cv2
 
 from bouncecomp import weights
 from bouncecomp.camera import Intrinsics, project
@@ -111,18 +110,36 @@ def test_exr_written_by_openexr(tmp_path, blob, rtol):
     np.testing.assert_allclose(got, exr_fixture_depth(), rtol=rtol)
 
 
-def test_exr_round_trip_through_cv2(tmp_path):
-    path = tmp_path / "d.exr"
-    if not cv2.haveImageWriter(str(path)):
-        pytest.skip(f"this OpenCV {cv2.__version__} build has no OpenEXR writer")
+@pytest.mark.parametrize("compression, tiled", [("PIZ_COMPRESSION", False), ("DWAA_COMPRESSION", False),
+                                                ("ZIP_COMPRESSION", True), ("NO_COMPRESSION", False)])
+def test_exr_of_any_compression_scanline_or_tiled(tmp_path, compression, tiled):
+    import OpenEXR
+
     z = analytic_depth()
-    assert cv2.imwrite(str(path), z, [cv2.IMWRITE_EXR_TYPE, cv2.IMWRITE_EXR_TYPE_FLOAT])
-    got, _ = load_depth_file(path)
-    np.testing.assert_array_equal(got, z)
-    # PIZ is not decoded in-house: this exercises the OpenCV fallback.
-    assert cv2.imwrite(str(path), z, [cv2.IMWRITE_EXR_TYPE, cv2.IMWRITE_EXR_TYPE_FLOAT,
-                                      cv2.IMWRITE_EXR_COMPRESSION, cv2.IMWRITE_EXR_COMPRESSION_PIZ])
-    np.testing.assert_array_equal(load_depth_file(path)[0], z)
+    header = {"compression": getattr(OpenEXR, compression),
+              "type": OpenEXR.tiledimage if tiled else OpenEXR.scanlineimage}
+    if tiled:
+        tiles = OpenEXR.TileDescription()
+        tiles.xSize, tiles.ySize, tiles.mode = 16, 16, OpenEXR.ONE_LEVEL
+        header["tiles"] = tiles
+    path = tmp_path / "d.exr"
+    # a colour channel beside the depth: the reader picks Z
+    OpenEXR.File(header, {"Z": z, "R": np.zeros_like(z)}).write(str(path))
+    got, valid = load_depth_file(path)
+    tol = 2e-2 if compression == "DWAA_COMPRESSION" else 0  # DWA is lossy
+    np.testing.assert_allclose(got, z, rtol=tol, atol=tol)
+    assert valid.all()
+
+
+def test_a_truncated_exr_is_one_clear_error(tmp_path, capfd):
+    import OpenEXR
+
+    path = tmp_path / "d.exr"
+    OpenEXR.File({"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage},
+                 {"Z": np.random.default_rng(0).random((60, 80)).astype(np.float32)}).write(str(path))
+    path.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
+    _raises_naming(path, "not a readable EXR")
+    assert capfd.readouterr().err == ""  # the library's own warning stays off the terminal
 
 
 def test_holes_are_invalid_and_filled_from_nearest_valid(tmp_path):

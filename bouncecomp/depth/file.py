@@ -17,37 +17,24 @@ NaN, inf, zero and negative values mean "no measurement" (the Kinect and most
 renderers write 0 there); they are marked invalid and filled from the nearest
 valid pixel so the map stays finite everywhere.
 
-EXR: OpenCV decodes EXR only when ``OPENCV_IO_ENABLE_OPENEXR=1`` is in the
-environment when it first touches an EXR (OpenCV 4.x reads the flag lazily, at
-the first EXR decode). This module sets it (unless the user set it to something
-else) before importing cv2, which also covers a cv2 imported earlier by another
-module as long as nothing decoded an EXR before. Some OpenCV wheels (the 5.x
-ones at the time of writing) are built without OpenEXR at all, so the common
-cases are decoded here without OpenCV: single-part scanline files with NONE,
-RLE, ZIPS or ZIP compression, which is what Blender, Nuke, OpenCV and most
-renderers write by default. Other compressions (PIZ, PXR24, B44, DWA) and tiled
-files go to OpenCV when its build can read them.
+EXR is read with the OpenEXR library (a dependency, which also writes ``--exr``): any
+compression, scanline or tiled; the first part of a multi-part file.
 """
 from __future__ import annotations
 
 import logging
-import os
-import struct
 import zipfile
-import zlib
 from pathlib import Path
 
-# Must precede the cv2 import (see the module docstring); setdefault keeps a user's "0".
-os.environ.setdefault("OPENCV_IO_ENABLE_OPENEXR", "1")
+import cv2
+import numpy as np
+from scipy import ndimage
 
-import cv2  # noqa: E402
-import numpy as np  # noqa: E402
-from scipy import ndimage  # noqa: E402
-
-from ..camera import Intrinsics  # noqa: E402
-from ..config import CameraSettings, DepthSettings  # noqa: E402
-from ..errors import InputError  # noqa: E402
-from .base import DepthMap, register  # noqa: E402
+from ..camera import Intrinsics
+from ..config import CameraSettings, DepthSettings
+from ..errors import InputError
+from ..quiet import c_output_silenced
+from .base import DepthMap, register
 
 log = logging.getLogger("bouncecomp")
 
@@ -203,16 +190,6 @@ def _read_pfm(path: Path, scale: float) -> np.ndarray:
     return read_pfm(path)
 
 
-class _ExrNotHandled(Exception):
-    """A valid EXR variant this module does not decode; OpenCV may."""
-
-
-_EXR_MAGIC = b"\x76\x2f\x31\x01"
-_EXR_PIXEL = {0: np.dtype("<u4"), 1: np.dtype("<f2"), 2: np.dtype("<f4")}  # UINT, HALF, FLOAT
-_EXR_LINES_PER_CHUNK = {0: 1, 1: 1, 2: 1, 3: 16}  # NONE, RLE, ZIPS, ZIP
-_EXR_COMPRESSION_NAMES = ["NONE", "RLE", "ZIPS", "ZIP", "PIZ", "PXR24", "B44", "B44A", "DWAA", "DWAB"]
-
-
 def _exr_depth_channel(names: list[str]) -> str:
     lower = {n.lower(): n for n in names}
     for n in names:
@@ -224,106 +201,22 @@ def _exr_depth_channel(names: list[str]) -> str:
     return names[0]
 
 
-def _exr_unpack(payload: bytes, compression: int, expected: int) -> bytes:
-    # The OpenEXR writer stores a chunk raw whenever compressing did not make it smaller.
-    if compression == 0 or len(payload) == expected:
-        return payload
-    if compression == 1:  # RLE: signed run lengths, negative = literal run
-        out = bytearray()
-        i = 0
-        while i < len(payload):
-            n = struct.unpack_from("b", payload, i)[0]
-            i += 1
-            if n < 0:
-                out += payload[i:i - n]
-                i -= n
-            else:
-                out += payload[i:i + 1] * (n + 1)
-                i += 1
-        t = np.frombuffer(bytes(out), np.uint8)
-    else:  # ZIPS / ZIP
-        t = np.frombuffer(zlib.decompress(payload), np.uint8)
-    if t.size != expected:
-        raise ValueError(f"chunk decodes to {t.size} bytes, expected {expected}")
-    # Undo the byte predictor (deltas + 128, mod 256), then the split into even and odd bytes.
-    d = np.concatenate([[t[0]], (t[0] + np.cumsum(t[1:].astype(np.int64) - 128)) % 256]).astype(np.uint8)
-    half = (d.size + 1) // 2
-    out_arr = np.empty_like(d)
-    out_arr[0::2] = d[:half]
-    out_arr[1::2] = d[half:]
-    return out_arr.tobytes()
-
-
-def _decode_exr(data: bytes) -> np.ndarray:
-    """A single-part scanline EXR (NONE/RLE/ZIPS/ZIP) -> (H, W) float32 depth channel."""
-    if data[:4] != _EXR_MAGIC:
-        raise ValueError("not an OpenEXR file (bad magic number)")
-    version = struct.unpack_from("<I", data, 4)[0]
-    if version & 0x1A00:  # tiled (0x200), deep (0x800) or multi-part (0x1000)
-        raise _ExrNotHandled("tiled, deep or multi-part EXR")
-    pos = 8
-    attrs: dict[str, tuple[str, bytes]] = {}
-    while data[pos] != 0:
-        end = data.index(b"\0", pos)
-        name = data[pos:end].decode("latin-1")
-        tend = data.index(b"\0", end + 1)
-        typ = data[end + 1:tend].decode("latin-1")
-        size = struct.unpack_from("<i", data, tend + 1)[0]
-        start = tend + 5
-        attrs[name] = (typ, data[start:start + size])
-        pos = start + size
-    pos += 1  # the header's terminating null byte
-
-    channels: list[tuple[str, int]] = []
-    chlist = attrs["channels"][1]
-    i = 0
-    while chlist[i] != 0:
-        end = chlist.index(b"\0", i)
-        cname = chlist[i:end].decode("latin-1")
-        ptype, _linear, xs, ys = struct.unpack_from("<iB3xii", chlist, end + 1)
-        if (xs, ys) != (1, 1):
-            raise _ExrNotHandled("subsampled channels")
-        channels.append((cname, ptype))
-        i = end + 1 + 16
-    compression = attrs["compression"][1][0]
-    if compression not in _EXR_LINES_PER_CHUNK:
-        name = _EXR_COMPRESSION_NAMES[compression] if compression < len(_EXR_COMPRESSION_NAMES) else compression
-        raise _ExrNotHandled(f"{name} compression")
-    x0, y0, x1, y1 = struct.unpack("<4i", attrs["dataWindow"][1])
-    width, height = x1 - x0 + 1, y1 - y0 + 1
-    lines = _EXR_LINES_PER_CHUNK[compression]
-    n_chunks = -(-height // lines)
-    offsets = struct.unpack_from(f"<{n_chunks}Q", data, pos)
-
-    # One scanline is every channel's row in turn (alphabetical, as stored).
-    line_dtype = np.dtype([(n, _EXR_PIXEL[t], (width,)) for n, t in channels])
-    want = _exr_depth_channel([n for n, _ in channels])
-    out = np.empty((height, width), np.float32)
-    for off in offsets:
-        if off == 0 or off + 8 > len(data):
-            raise ValueError("truncated file (missing scanline chunk)")
-        y, size = struct.unpack_from("<ii", data, off)
-        row = y - y0
-        n = min(lines, height - row)
-        raw = _exr_unpack(data[off + 8:off + 8 + size], compression, n * line_dtype.itemsize)
-        out[row:row + n] = np.frombuffer(raw, dtype=line_dtype, count=n)[want]
-    return out
-
-
 def _read_exr(path: Path, scale: float) -> np.ndarray:
-    data = _read_bytes(path)
+    """The depth channel of the first part, any compression, scanline or tiled (the OpenEXR library)."""
+    import OpenEXR
+
+    _read_bytes(path)  # a missing or unreadable file gets the same message as the other formats
     try:
-        return _decode_exr(data)
-    except _ExrNotHandled as exc:
-        reason = str(exc)
-    except (ValueError, KeyError, IndexError, struct.error, zlib.error) as exc:
-        raise InputError(f"not a readable EXR ({exc})", path=path) from None
-    raw = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED | cv2.IMREAD_ANYDEPTH)
-    if raw is None:
-        raise InputError(f"cannot read this EXR ({reason}): re-save it as a scanline EXR with ZIP "
-                         "compression, or use an OpenCV build with OpenEXR", path=path)
-    # OpenCV gives BGR(A); depth written as colour is conventionally in R.
-    return raw[..., 2] if raw.ndim == 3 and raw.shape[2] >= 3 else (raw[..., 0] if raw.ndim == 3 else raw)
+        with c_output_silenced(), OpenEXR.File(str(path), separate_channels=True) as exr:
+            channels = exr.parts[0].channels
+            name = _exr_depth_channel(sorted(channels))
+            pixels = channels[name].pixels
+    except (RuntimeError, ValueError, KeyError, IndexError, TypeError):
+        # OpenEXR's own messages name a temporary detail (a chunk, a list index), not the problem.
+        raise InputError("not a readable EXR (damaged, truncated, or not an EXR file)", path=path) from None
+    if pixels is None or pixels.ndim != 2:
+        raise InputError(f"not a readable EXR (channel {name} holds no image)", path=path)
+    return np.asarray(pixels, dtype=np.float32)
 
 
 _READERS = {".npy": _read_npy, ".npz": _read_npz, ".png": _read_png, ".exr": _read_exr, ".pfm": _read_pfm}
