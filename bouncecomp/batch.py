@@ -67,6 +67,7 @@ from . import __version__
 from .errors import BackendUnavailable, BouncecompError, InputError
 from .image import is_photo_path
 from .weights import fingerprint
+from .workers import atomic_write
 
 log = logging.getLogger("bouncecomp")
 
@@ -261,13 +262,7 @@ def read_manifest(out_root: Path) -> dict:
 
 def _write_json_atomic(path: Path, data) -> None:
     """Write JSON so that a reader (or a crash) sees the old file or the new one, never half of one."""
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    with open(tmp, "w") as fh:
-        json.dump(data, fh, indent=1, sort_keys=True)
-        fh.write("\n")
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
+    atomic_write(path, (json.dumps(data, indent=1, sort_keys=True) + "\n").encode())
 
 
 # ---------------------------------------------------------------------------
@@ -814,7 +809,7 @@ class _Reporter(Protocol):
 
 def clean_stale(out_root: Path) -> list[str]:
     """Delete what a killed run left in OUT: write_shot's ``.<name>.partial-*`` and ``.<name>.old-*``
-    folders and half-written manifest temp files. Returns their names."""
+    folders and atomic_write's half-written ``.tmp-*`` records. Returns their names."""
     removed = []
     for entry in sorted(out_root.iterdir()):
         n = entry.name

@@ -37,6 +37,7 @@ renderer made stay in memory (for the strobe).
 """
 from __future__ import annotations
 
+import io
 import json
 import math
 import os
@@ -51,6 +52,7 @@ import numpy as np
 from . import __version__
 from .config import save_shot
 from .errors import BackendUnavailable, InputError, ShotError
+from .workers import atomic_write
 
 TRAJECTORY_FORMAT = 2
 """2: adds "outputs" (every file and sequence written, with its encoding)."""
@@ -212,14 +214,31 @@ def write_exr(path: Path, channels: dict[str, np.ndarray]) -> None:
         raise ShotError(f"could not write EXR ({exc})", path=path) from None
 
 
+def _opencv_order(image: np.ndarray) -> np.ndarray:
+    """(H, W) gray, (H, W, 3) RGB or (H, W, 4) RGBA -> the channel order OpenCV writes (BGR, BGRA)."""
+    import cv2
+
+    if image.ndim == 3:
+        return cv2.cvtColor(image, cv2.COLOR_RGBA2BGRA if image.shape[2] == 4 else cv2.COLOR_RGB2BGR)
+    return image
+
+
 def _write_png(path: Path, image: np.ndarray) -> None:
     """Write (H, W) gray, (H, W, 3) RGB or (H, W, 4) RGBA, uint8 or uint16, as PNG."""
     import cv2
 
-    if image.ndim == 3:
-        image = cv2.cvtColor(image, cv2.COLOR_RGBA2BGRA if image.shape[2] == 4 else cv2.COLOR_RGB2BGR)
-    if not cv2.imwrite(str(path), image):
+    if not cv2.imwrite(str(path), _opencv_order(image)):
         raise ShotError("could not write image", path=path)
+
+
+def _png_bytes(image: np.ndarray) -> bytes:
+    """The bytes :func:`_write_png` would write."""
+    import cv2
+
+    ok, buf = cv2.imencode(".png", _opencv_order(image))
+    if not ok:
+        raise ShotError("could not encode image as PNG")
+    return buf.tobytes()
 
 
 # ---------------------------------------------------------------------------
@@ -633,39 +652,32 @@ def write_depth_maps(z: np.ndarray, out_dir: str | Path, stem: str) -> list[Path
     """``<stem>_depth.npy`` (float32 metres), ``<stem>_depth.png`` (uint16 millimetres, what ``--depth``
     reads back with its default scale) and ``<stem>_depth_preview.png`` (colour, near = warm).
 
-    Each file is written to a temporary name first and renamed, so none is ever half-written.
+    Each file is written atomically (:func:`~bouncecomp.workers.atomic_write`), so none is ever half-written.
     """
     out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
     z = np.asarray(z, dtype=np.float32)
     mm = np.clip(np.round(np.nan_to_num(z, nan=0.0) * 1000.0), 0, 65535).astype(np.uint16)
     paths = [out_dir / f"{stem}_depth.npy", out_dir / f"{stem}_depth.png", out_dir / f"{stem}_depth_preview.png"]
-    tmp = [p.with_name(f".{p.name}.tmp{p.suffix}") for p in paths]
-    with open(tmp[0], "wb") as fh:
-        np.save(fh, z)
-    _write_png(tmp[1], mm)
-    _write_png(tmp[2], _depth_preview(z))
-    for t, p in zip(tmp, paths):
-        t.replace(p)
+    npy = io.BytesIO()
+    np.save(npy, z)
+    for path, data in zip(paths, [npy.getvalue(), _png_bytes(mm), _png_bytes(_depth_preview(z))]):
+        atomic_write(path, data)
     return paths
 
 
 def write_calibration(rgb: np.ndarray, camera, out_dir: str | Path, stem: str) -> list[Path]:
     """``<stem>_calibration.png`` (the segments coloured by the room direction they follow, the horizon)
-    and ``<stem>_calibration.json`` (the camera used and what the lines said); each written to a
-    temporary name and renamed, so none is ever half-written.
+    and ``<stem>_calibration.json`` (the camera used and what the lines said); each written
+    atomically, so none is ever half-written.
 
     ``rgb`` is the image the lines were found on, ``camera`` the pipeline's CameraUsed.
     """
     from .calibrate import overlay
 
     out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
     paths = [out_dir / f"{stem}_calibration.png", out_dir / f"{stem}_calibration.json"]
-    tmp = [p.with_name(f".{p.name}.tmp{p.suffix}") for p in paths]
     focal = camera.intrinsics.fx * rgb.shape[1] / camera.intrinsics.width
-    _write_png(tmp[0], overlay(rgb, camera.calibration, focal) if camera.calibration is not None else rgb)
-    tmp[1].write_text(json.dumps(camera.to_dict(), indent=1) + "\n")
-    for t, p in zip(tmp, paths):
-        t.replace(p)
+    png = _png_bytes(overlay(rgb, camera.calibration, focal) if camera.calibration is not None else rgb)
+    for path, data in zip(paths, [png, (json.dumps(camera.to_dict(), indent=1) + "\n").encode()]):
+        atomic_write(path, data)
     return paths

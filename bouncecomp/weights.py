@@ -8,13 +8,13 @@ how it was trained and how to reproduce it.
 from __future__ import annotations
 
 import json
-import os
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
 from .config import models_dir
 from .errors import InputError
+from .workers import atomic_write
 
 __all__ = ["card_path", "load_safetensors", "models_dir", "read_card", "save_safetensors"]
 
@@ -37,20 +37,16 @@ def save_safetensors(tensors: Mapping[str, Any], path: str | Path, metadata: Map
     """Write dict[str, torch.Tensor] to ``path``; returns the path.
 
     ``metadata`` goes into the file's header; safetensors stores strings only,
-    so other values are written as JSON. The file is written beside its final
-    name and renamed into place, so an interrupted save never leaves a
-    half-written file where a loader would find it.
+    so other values are written as JSON. The file is written atomically
+    (:func:`~bouncecomp.workers.atomic_write`), so an interrupted save never
+    leaves a half-written file where a loader would find it.
     """
-    from safetensors.torch import save_file
+    from safetensors.torch import save
 
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     meta = None if metadata is None else {str(k): v if isinstance(v, str) else json.dumps(v)
                                           for k, v in metadata.items()}
-    tmp = path.with_name(path.name + ".tmp")
-    save_file({k: v.detach().contiguous().cpu() for k, v in tensors.items()}, str(tmp), metadata=meta)
-    os.replace(tmp, path)
-    return path
+    data = save({k: v.detach().contiguous().cpu() for k, v in tensors.items()}, metadata=meta)
+    return atomic_write(path, data)
 
 
 def card_path(name: str) -> Path:

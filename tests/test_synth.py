@@ -23,6 +23,7 @@ from bouncecomp.synth.rooms import ROOM_KINDS, VOCABULARY, generate_room
 from bouncecomp.synth.samples import RoomCache, make_sample, synth_config, usable_room
 from bouncecomp.synth.shapes import Part, inside, part_footprint, polygons_overlap, raycast, solid_mesh
 from bouncecomp.synth.views import View, sample_view
+from bouncecomp.workers import atomic_write
 
 SEED = 7
 N, SHARD = 20, 10
@@ -289,7 +290,7 @@ def test_encode_is_byte_identical_and_loadable(tmp_path):
     arrays = {"b": np.arange(6, dtype=np.float16).reshape(2, 3), "a": np.array(["x", "yz"]), "c": np.ones(3, bool)}
     data = shardio.encode(arrays)
     assert data == shardio.encode(dict(reversed(list(arrays.items()))))
-    shardio.write_atomic(tmp_path / "s.npz", data)
+    atomic_write(tmp_path / "s.npz", data)
     assert not list(tmp_path.glob(".tmp-*"))
     back = shardio.read(tmp_path / "s.npz")
     assert all(np.array_equal(back[k], arrays[k]) for k in arrays)

@@ -35,6 +35,7 @@ from .. import __version__
 from ..camera import Intrinsics
 from ..config import CameraSettings, DepthSettings, GeometrySettings, PhysicsSettings
 from ..errors import BouncecompError, InputError
+from ..workers import atomic_write
 from . import shardio
 from .samples import (CONFIG_NAMES, RoomCache, SynthConfig, ball_from_params, config_from_dict, config_to_dict,
                       make_sample, surface_from_params, synth_config)
@@ -140,7 +141,7 @@ def code_revision() -> Optional[str]:
 
 
 def _write_json(path: Path, data: dict) -> None:
-    shardio.write_atomic(path, (json.dumps(data, indent=1) + "\n").encode())
+    atomic_write(path, (json.dumps(data, indent=1) + "\n").encode())
 
 
 def load_manifest(folder: str | Path) -> dict:
@@ -266,7 +267,7 @@ def generate(out: str | Path, *, n: int, config: str = "paper", seed: int = 0, w
     generated: list[int] = []
 
     def on_result(job: dict, data: bytes) -> None:
-        shardio.write_atomic(shards_dir / shard_name(job["shard"]), data)
+        atomic_write(shards_dir / shard_name(job["shard"]), data)
         generated.append(job["shard"])
 
     t0 = time.perf_counter()
@@ -377,7 +378,7 @@ def annotate(folder: str | Path, *, depth_backend: str = "prior", model: Optiona
         if len(parts) == expected[job["out_name"]]:
             ordered = [parts[k] for k in sorted(parts)]
             merged = {k: np.concatenate([p[k] for p in ordered]) for k in ordered[0]}
-            shardio.write_atomic(out / job["out_name"], shardio.encode(merged))
+            atomic_write(out / job["out_name"], shardio.encode(merged))
             written.append(job["out_name"])
             del chunks[job["out_name"]]
 

@@ -1,25 +1,24 @@
-"""Shard files: byte-for-byte reproducible ``.npz`` archives, written so a partial file never looks whole.
+"""Shard files: byte-for-byte reproducible ``.npz`` archives.
 
 ``numpy.savez_compressed`` stamps every member with the current time, so two
 runs of the same data never give the same bytes. ``encode`` writes the same
 layout (one ``.npy`` member per array, deflated) with a fixed timestamp and
-members in sorted order; ``np.load`` reads it as usual. ``write_atomic`` puts
-the bytes in a hidden temporary file beside the target, flushes them to disk
-and renames: the final name appears only for a complete shard.
+members in sorted order; ``np.load`` reads it as usual. Shards are written with
+``workers.atomic_write``: the final name appears only for a complete shard.
 """
 from __future__ import annotations
 
 import io
-import os
 import zipfile
 from pathlib import Path
 
 import numpy as np
 
+from ..workers import TMP_PREFIX
+
 ZIP_EPOCH = (1980, 1, 1, 0, 0, 0)
 """The earliest time a zip entry can carry; every member gets it."""
 COMPRESS_LEVEL = 6
-TMP_PREFIX = ".tmp-"
 
 
 def encode(arrays: dict[str, np.ndarray]) -> bytes:
@@ -43,20 +42,8 @@ def encode(arrays: dict[str, np.ndarray]) -> bytes:
     return buf.getvalue()
 
 
-def write_atomic(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` through a temporary sibling, fsync'd, then renamed into place."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f"{TMP_PREFIX}{path.name}.{os.getpid()}")
-    with open(tmp, "wb") as fh:
-        fh.write(data)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
-
-
 def remove_stale_temporaries(folder: Path) -> int:
-    """Delete temporary files a killed run left in ``folder``; returns how many."""
+    """Delete the temporary files of ``atomic_write`` a killed run left in ``folder``; returns how many."""
     n = 0
     if Path(folder).is_dir():
         for p in Path(folder).glob(f"{TMP_PREFIX}*"):
