@@ -104,23 +104,23 @@ def main() -> None:
     ap.add_argument("--no-ray", action="store_true", help="Skip the Ray run.")
     args = ap.parse_args()
 
-    from bouncecomp import batch
     from bouncecomp.config import ShotConfig
+    from bouncecomp.workers import LocalPool, RayPool, usable_cores
 
     cfg = ShotConfig()  # the defaults: 1.5 s at 30 fps, frames and MP4
     load = os.getloadavg()
     print(f"bench_batch: {args.photos} photos {args.width}x{args.height}, default settings, "
-          f"{batch.usable_cores()} usable cores, load average before {load[0]:.2f}")
+          f"{usable_cores()} usable cores, load average before {load[0]:.2f}")
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         photos_dir = tmp / "plates"
         photos_dir.mkdir()
         make_photos(photos_dir, args.photos, args.width, args.height, args.source)
-        runs = [("local, 1 worker", batch.LocalExecutor(1), "local1"),
-                ("local, 2 workers", batch.LocalExecutor(2), "local2")]
+        runs = [("local, 1 worker", LocalPool(1), "local1"),
+                ("local, 2 workers", LocalPool(2), "local2")]
         if not args.no_ray:
             runs.append((f"ray (local instance), {args.ray_workers} actors",
-                         batch.RayExecutor(args.ray_workers), "ray"))
+                         RayPool(args.ray_workers), "ray"))
         results = [run_one(label, ex, photos_dir, tmp / key, cfg, count_cpu=key != "ray")
                    for label, ex, key in runs]
         reference = tree(tmp / "local1")
@@ -139,7 +139,7 @@ def main() -> None:
     one = results[0]
     if one["cpu"] == one["cpu"]:  # not NaN
         busy = one["cpu"] * one["shots"] / one["wall"]
-        cores = batch.usable_cores()
+        cores = usable_cores()
         print(f"one worker keeps {busy:.2f} cores busy, so {cores} workers can at best be "
               f"{min(cores, cores / busy):.2f}x faster than one")
     print("outputs byte-identical to the 1-worker run: " + ", ".join(f"{k} {'yes' if v else 'NO'}"

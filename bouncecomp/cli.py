@@ -575,6 +575,7 @@ def batch_cmd(
 ) -> None:
     _setup_logging(quiet)
     from . import batch
+    from .workers import make_pool
 
     try:
         # The photos come from INPUT; the placeholder only satisfies build_config's single-photo check.
@@ -582,7 +583,7 @@ def batch_cmd(
         from .export import check_output_root
 
         check_output_root(out_dir)
-        runner = batch.make_executor(executor, workers, address)  # checks the flags before any photo is read
+        runner = make_pool(executor, workers, address)  # checks the flags before any photo is read
         plan = batch.plan_batch(inputs, variant_configs(cfg, shot["variants"]), out_dir,
                                 recursive=recursive, force=force)
         for note in plan.notes:

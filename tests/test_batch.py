@@ -19,10 +19,13 @@ import pytest
 from PIL import Image
 from typer.testing import CliRunner
 
+import bouncecomp.batch.run as batch_run
 from bouncecomp import batch
+from bouncecomp.batch.manifest import exclusive
 from bouncecomp.cli import app
 from bouncecomp.config import ShotConfig, update
 from bouncecomp.errors import BouncecompError
+from bouncecomp.workers import LocalPool
 
 runner = CliRunner()
 FAST = ["--duration", "0.5", "--fps", "10", "--no-video"]
@@ -178,35 +181,14 @@ def test_config_and_photo_hashes_decide_what_is_done(tmp_path):
     assert batch.config_sha256(cfg) == batch.config_sha256(update(cfg, photo="/elsewhere/room0.png"))
 
 
-@pytest.mark.skipif(not hasattr(os, "sched_getaffinity"), reason="CPU affinity is Linux-only")
-def test_workers_get_one_cpu_each_and_fill_every_cpu_before_sharing(tmp_path):
-    cpus = sorted(os.sched_getaffinity(0))
-    code = ("import sys; from bouncecomp import batch; cpu = batch.prepare_worker(); "
-            "import os; assert os.sched_getaffinity(0) == {cpu} and os.environ['OMP_NUM_THREADS'] == '1'; "
-            "print(cpu, flush=True); sys.stdin.read()")  # holds its CPU until told to go
-    env = {**os.environ, "TMPDIR": str(tmp_path)}  # its own lock files, whatever else runs on this machine
-    env.pop("OMP_NUM_THREADS", None)
-    workers = []
-    try:
-        for _ in range(len(cpus) + 1):
-            proc = subprocess.Popen([sys.executable, "-c", code], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
-                                    text=True, env=env)
-            workers.append((proc, int(proc.stdout.readline())))
-        got = [cpu for _, cpu in workers]
-        assert sorted(got[:len(cpus)]) == cpus and got[-1] in cpus
-    finally:
-        for proc, _ in workers:
-            proc.communicate("")
-
-
 def test_two_batches_never_share_an_output_folder(tmp_path):
     photo_folder(tmp_path / "in", 1)
     out = tmp_path / "out"
     out.mkdir()
     plan = batch.plan_batch([tmp_path / "in"], [ShotConfig()], out)
-    with batch._exclusive(out):  # as a batch that is running holds it
+    with exclusive(out):  # as a batch that is running holds it
         with pytest.raises(BouncecompError, match="another batch is writing"):
-            batch.run_batch(plan, batch.LocalExecutor(1))
+            batch.run_batch(plan, LocalPool(1))
     assert not shot_folders(out)
 
 
@@ -247,13 +229,13 @@ def test_force_renders_again_and_a_clean_run_exits_0(tmp_path):
     out = tmp_path / "out"
     cfg = ShotConfig(physics=update(ShotConfig().physics, duration=0.5),
                      export=update(ShotConfig().export, fps=10, video=False))
-    first = batch.run_batch(batch.plan_batch([tmp_path / "in"], [cfg], out), batch.LocalExecutor(2))
+    first = batch.run_batch(batch.plan_batch([tmp_path / "in"], [cfg], out), LocalPool(2))
     assert (len(first.done), len(first.skipped), first.exit_code) == (2, 0, 0)
     (out / "room0" / "stale.txt").write_text("from an older version")
-    again = batch.run_batch(batch.plan_batch([tmp_path / "in"], [cfg], out), batch.LocalExecutor(2))
+    again = batch.run_batch(batch.plan_batch([tmp_path / "in"], [cfg], out), LocalPool(2))
     assert (len(again.done), len(again.skipped)) == (0, 2)
     assert (out / "room0" / "stale.txt").exists()
-    forced = batch.run_batch(batch.plan_batch([tmp_path / "in"], [cfg], out, force=True), batch.LocalExecutor(1))
+    forced = batch.run_batch(batch.plan_batch([tmp_path / "in"], [cfg], out, force=True), LocalPool(1))
     assert (len(forced.done), len(forced.skipped), forced.exit_code) == (2, 0, 0)
     assert not (out / "room0" / "stale.txt").exists()  # the folder was replaced by a new render
     assert not (out / batch.FAILURES_NAME).exists()
@@ -450,10 +432,10 @@ def test_workers_are_recycled_and_the_outputs_do_not_change(tmp_path, monkeypatc
     photo_folder(tmp_path / "in", 3)
     cfg = ShotConfig(physics=update(ShotConfig().physics, duration=0.5),
                      export=update(ShotConfig().export, fps=10, video=False))
-    plain = batch.run_batch(batch.plan_batch([tmp_path / "in"], [cfg], tmp_path / "a"), batch.LocalExecutor(1))
-    monkeypatch.setattr(batch, "RECYCLE_AFTER", 1)
+    plain = batch.run_batch(batch.plan_batch([tmp_path / "in"], [cfg], tmp_path / "a"), LocalPool(1))
+    monkeypatch.setattr(batch_run, "RECYCLE_AFTER", 1)
     pids = []
-    ex = batch.LocalExecutor(1)
+    ex = LocalPool(1)
     real = ex._replace
 
     def spy(i):

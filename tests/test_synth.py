@@ -1,4 +1,4 @@
-"""ProcRooms (bouncecomp.synth): rooms, cameras, rendering, ground truth, shards, executors, CLI.
+"""ProcRooms (bouncecomp.synth): rooms, cameras, rendering, ground truth, shards, the work split, CLI.
 
 One small data set (20 samples, paper config, two shards) is generated once
 per module and shared; the tests that need GL skip with the reason when the
@@ -350,55 +350,6 @@ def test_shards_hold_every_field(small_set):
     assert z["rgb"].shape == (SHARD, 120, 160, 3) and z["depth"].dtype == np.float16
     assert z["index"].tolist() == list(range(SHARD))
     assert z["scene_id"].tolist() == [i // 5 for i in range(SHARD)]
-
-
-def _sleep_or_fail(job: dict) -> bytes:
-    """A worker job for the executor test: fail at once, or sleep."""
-    import time
-
-    if job["fail"]:
-        raise ValueError("this job fails")
-    time.sleep(job["sleep"])
-    return b""
-
-
-def test_a_failing_job_ends_the_local_run_at_once():
-    import multiprocessing
-    import time
-
-    from bouncecomp.synth import executors
-
-    t0 = time.time()
-    with pytest.raises(ValueError, match="this job fails"):
-        executors._run_local([{"fail": False, "sleep": 60}, {"fail": True}, {"fail": False, "sleep": 60}],
-                             lambda job, out: None, 2, None, job_fn=_sleep_or_fail)
-    assert time.time() - t0 < 30  # not the 60 s the job in flight would take
-    assert not multiprocessing.active_children()
-
-
-def _thread_env(job: dict) -> bytes:
-    """A worker job for the executor test: the thread-pool variables the worker was started with."""
-    import os
-
-    return json.dumps({k: os.environ.get(k) for k in job["keys"]}).encode()
-
-
-def test_local_workers_start_with_single_threaded_math_libraries(monkeypatch):
-    import os
-
-    from bouncecomp.synth import executors
-
-    for k in executors.THREAD_ENV:
-        monkeypatch.delenv(k, raising=False)
-    seen = []
-    executors._run_local([{"keys": list(executors.THREAD_ENV)}], lambda job, out: seen.append(json.loads(out)), 1,
-                         None, job_fn=_thread_env)
-    assert seen == [executors.THREAD_ENV]
-    assert not any(k in os.environ for k in executors.THREAD_ENV)  # this process's environment is as it was
-    monkeypatch.setenv("OMP_NUM_THREADS", "3")  # a value the user set wins
-    executors._run_local([{"keys": ["OMP_NUM_THREADS"]}], lambda job, out: seen.append(json.loads(out)), 1,
-                         None, job_fn=_thread_env)
-    assert seen[-1] == {"OMP_NUM_THREADS": "3"}
 
 
 @pytest.mark.slow

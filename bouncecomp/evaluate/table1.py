@@ -33,6 +33,7 @@ import numpy as np
 from ..camera import Intrinsics
 from ..config import GeometrySettings, PhysicsSettings, ShotConfig
 from ..errors import BouncecompError, InputError
+from ..workers import make_pool
 from . import trajectory_metrics as tm
 
 log = logging.getLogger("bouncecomp")
@@ -315,24 +316,15 @@ def evaluate(folder: str | Path, out: str | Path, settings: EvalSettings = EvalS
                          path=folder)
     context = {"folder": str(folder), "split": settings.split, "prior": prior, "equalise": equalise,
                "perceptual_every": settings.perceptual_every}
-    chunks = [usable[k:k + 10].tolist() for k in range(0, len(usable), 10)]
+    jobs = [(context, usable[k:k + 10].tolist()) for k in range(0, len(usable), 10)]
     scored: dict[int, dict] = {}
-    if settings.workers <= 1:
-        _init_worker(context, threads=None)
-        for chunk in chunks:
-            scored.update(_score_chunk(chunk))
+    with make_pool("local", settings.workers) as pool:
+        for f in pool.run(_score_chunk, jobs):
+            if f.error is not None:
+                raise f.error
+            scored.update(f.result)
             if progress:
                 progress(len(scored), len(usable))
-    else:
-        import multiprocessing as mp
-        from concurrent.futures import ProcessPoolExecutor, as_completed
-
-        with ProcessPoolExecutor(settings.workers, mp_context=mp.get_context("spawn"), initializer=_init_worker,
-                                 initargs=(context, 1)) as pool:
-            for fut in as_completed([pool.submit(_score_chunk, c) for c in chunks]):
-                scored.update(fut.result())
-                if progress:
-                    progress(len(scored), len(usable))
     per: dict[str, dict[str, list]] = {m: {} for m in (*METHODS, GROUND_TRUTH)}
     for i in usable:  # in sample order, whatever order the workers finished in
         for method, values in scored[int(i)].items():
@@ -367,17 +359,13 @@ class DepthEqualiser:
 _worker: dict = {}
 
 
-def _init_worker(context: dict, threads: Optional[int]) -> None:
+def _init_worker(context: dict) -> None:
     """Per process: the split, the networks, the true rooms (loaded once, reused for every sample)."""
     from ..depth.learned import LearnedDepth, weights_path
     from ..resim.resimulate import load_models
     from ..synth import load_manifest
     from ..synth.samples import config_from_dict
 
-    if threads:
-        import torch
-
-        torch.set_num_threads(threads)
     logging.getLogger("bouncecomp").setLevel(logging.ERROR)  # ball-placement notes, expected here
     manifest = load_manifest(context["folder"])
     synth_cfg = config_from_dict(manifest["config"])
@@ -387,7 +375,11 @@ def _init_worker(context: dict, threads: Optional[int]) -> None:
                    room=TrueRoom(synth_cfg, int(manifest["seed"])))
 
 
-def _score_chunk(indices: list[int]) -> dict[int, dict]:
+def _score_chunk(job: tuple[dict, list[int]]) -> dict[int, dict]:
+    """A worker job: the scores of samples ``indices``, the worker set up from ``context`` on its first job."""
+    context, indices = job
+    if not _worker:
+        _init_worker(context)
     return {i: _score_sample(i) for i in indices}
 
 

@@ -14,9 +14,10 @@ sample order.
 
 Determinism: sample ``i`` is a function of (config, seed, i) alone (see
 ``samples.py``), shards are written with fixed zip metadata (``shardio.py``), and
-each worker renders with one llvmpipe thread; so the same seed gives the same
-bytes whatever the worker count or executor. Resuming: a finished shard is never
-rewritten; shards are renamed into place only when complete.
+every worker runs on one CPU with one thread of everything
+(``workers.prepare_worker``); so the same seed gives the same bytes whatever the
+worker count or executor. Resuming: a finished shard is never rewritten; shards
+are renamed into place only when complete.
 """
 from __future__ import annotations
 
@@ -35,7 +36,7 @@ from .. import __version__
 from ..camera import Intrinsics
 from ..config import CameraSettings, DepthSettings, GeometrySettings, PhysicsSettings
 from ..errors import BouncecompError, InputError
-from ..workers import atomic_write
+from ..workers import atomic_write, make_pool, report_progress
 from . import shardio
 from .samples import (CONFIG_NAMES, RoomCache, SynthConfig, ball_from_params, config_from_dict, config_to_dict,
                       make_sample, surface_from_params, synth_config)
@@ -159,6 +160,26 @@ def load_manifest(folder: str | Path) -> dict:
     return data
 
 
+class _ShardAssembly:
+    """Pieces of shards as they come back, in any order: a shard is written once all its pieces are in,
+    rows in sample order, so its bytes are those of one job making the whole shard (``encode`` of the
+    stacked samples; a piece's fixed-width strings widen to the shard's widest when concatenated)."""
+
+    def __init__(self, folder: Path, pieces: dict[str, int]):
+        self.folder = folder
+        self.pieces = pieces  # shard file name -> how many pieces make it
+        self.parts: dict[str, dict[int, dict]] = {}
+
+    def add(self, name: str, start: int, arrays: dict[str, np.ndarray]) -> None:
+        parts = self.parts.setdefault(name, {})
+        parts[start] = arrays
+        if len(parts) == self.pieces[name]:
+            ordered = [parts[k] for k in sorted(parts)]
+            merged = {k: np.concatenate([p[k] for p in ordered]) for k in ordered[0]}
+            atomic_write(self.folder / name, shardio.encode(merged))
+            del self.parts[name]
+
+
 # ---------------------------------------------------------------------------
 # Progress display
 # ---------------------------------------------------------------------------
@@ -201,6 +222,12 @@ class _Bar:
 # ---------------------------------------------------------------------------
 # Generate
 # ---------------------------------------------------------------------------
+def piece_plan(start: int, stop: int, piece: int) -> list[tuple[int, int]]:
+    """Samples [start, stop) cut at the multiples of ``piece``: (first, end) of each job."""
+    edges = [start, *range((start // piece + 1) * piece, stop, piece), stop]
+    return list(zip(edges[:-1], edges[1:]))
+
+
 def _identity(cfg: SynthConfig, seed: int, n: int, shard_size: int) -> dict:
     return {"format": FORMAT, "config": config_to_dict(cfg), "seed": int(seed), "n": int(n),
             "shard_size": int(shard_size)}
@@ -214,8 +241,6 @@ def generate(out: str | Path, *, n: int, config: str = "paper", seed: int = 0, w
     Re-running with the same arguments skips the shards that exist; other
     arguments on an existing folder are refused (they would mix two data sets).
     """
-    from .executors import run_jobs
-
     if n < 1:
         raise InputError(f"--n must be >= 1, got {n}")
     if shard_size < 1:
@@ -224,6 +249,7 @@ def generate(out: str | Path, *, n: int, config: str = "paper", seed: int = 0, w
         raise InputError(f"unknown --config '{config}' (choices: {', '.join(CONFIG_NAMES)})")
     width, height = parse_size(size)
     cfg = synth_config(config, width, height)
+    pool = make_pool(executor, workers, address)
     out = Path(out)
     shards_dir = out / "shards"
     identity = _identity(cfg, seed, n, shard_size)
@@ -262,26 +288,37 @@ def generate(out: str | Path, *, n: int, config: str = "paper", seed: int = 0, w
 
     todo = [(k, a, b) for k, a, b in plan if not (shards_dir / shard_name(k)).is_file()]
     done_samples = n - sum(b - a for _, a, b in todo)
-    jobs = [{"task": "generate", "config": config_to_dict(cfg), "seed": int(seed), "shard": k, "start": a, "stop": b}
-            for k, a, b in todo]
-    generated: list[int] = []
-
-    def on_result(job: dict, data: bytes) -> None:
-        atomic_write(shards_dir / shard_name(job["shard"]), data)
-        generated.append(job["shard"])
+    pieces = {shard_name(k): [(a, b)] for k, a, b in todo}
+    jobs = [{"config": config_to_dict(cfg), "seed": int(seed), "shard": name, "rows": rows}
+            for name, rows_of_shard in pieces.items() for rows in rows_of_shard]
+    shards = _ShardAssembly(shards_dir, {name: len(p) for name, p in pieces.items()})
 
     t0 = time.perf_counter()
     with _Bar(progress, "generate", n, done_samples) as bar:
-        run_jobs(jobs, on_result, workers=workers, executor=executor, address=address, progress=bar.advance)
+        # A shard per job, each in a fresh process: pybullet never frees a room's collision mesh.
+        _run(pool, _generate_piece, jobs, shards, 1, bar.advance)
     seconds = time.perf_counter() - t0
     manifest["status"] = "complete"
     manifest["counts"] = {"samples": n, "shards": len(plan), "scenes": n_scenes,
                           **{f"{k}_samples": v["samples"] for k, v in manifest["splits"].items()}}
     _write_json(out / MANIFEST, manifest)
     made = n - done_samples
-    return {"out": str(out), "samples": n, "shards": len(plan), "generated": sorted(generated),
-            "skipped": sorted(k for k, _, _ in plan if k not in generated), "seconds": seconds,
+    generated = [k for k, _, _ in todo]
+    return {"out": str(out), "samples": n, "shards": len(plan), "generated": generated,
+            "skipped": [k for k, _, _ in plan if k not in generated], "seconds": seconds,
             "samples_per_s": made / seconds if made and seconds > 0 else 0.0}
+
+
+def _run(pool, fn: Callable[[dict], dict], jobs: list[dict], shards: _ShardAssembly, recycle_after: int,
+         progress: Callable[[int], None]) -> None:
+    """Run the jobs of shard pieces on ``pool``, each piece into ``shards``; the first failure ends the run."""
+    if not jobs:
+        return
+    with pool:
+        for f in pool.run(fn, jobs, recycle_after=recycle_after, progress=progress):
+            if f.error is not None:
+                raise f.error  # leaving the pool's block stops the jobs in flight now
+            shards.add(f.job["shard"], f.job["rows"][0], f.result)
 
 
 # ---------------------------------------------------------------------------
@@ -290,19 +327,22 @@ def generate(out: str | Path, *, n: int, config: str = "paper", seed: int = 0, w
 _worker_cache: dict = {}
 
 
-def run_job(job: dict, tick: Callable[[int], None]) -> bytes:
-    """Do one job in this (worker) process and return the shard's bytes."""
-    if job["task"] == "generate":
-        cfg = config_from_dict(job["config"])
-        cache = _worker_cache.setdefault("rooms", RoomCache())
-        samples = []
-        for i in range(job["start"], job["stop"]):
-            samples.append(make_sample(cfg, job["seed"], i, cache))
-            tick(1)
-        return shardio.encode(shardio.stack(samples))
-    if job["task"] == "annotate":
-        return _annotate_shard(job, tick)
-    raise ValueError(f"unknown job {job['task']!r}")
+def _quiet_notes() -> None:
+    # In a worker: the ball-placement notes are expected here (a random throw often starts in
+    # furniture) and would only scroll the progress bar away.
+    logging.getLogger("bouncecomp").setLevel(logging.ERROR)
+
+
+def _generate_piece(job: dict) -> dict[str, np.ndarray]:
+    """Samples [first, end) of ``job["rows"]``, made in this (worker) process and stacked."""
+    _quiet_notes()
+    cfg = config_from_dict(job["config"])
+    cache = _worker_cache.setdefault("rooms", RoomCache())
+    samples = []
+    for i in range(*job["rows"]):
+        samples.append(make_sample(cfg, job["seed"], i, cache))
+        report_progress()
+    return shardio.stack(samples)
 
 
 # ---------------------------------------------------------------------------
@@ -312,7 +352,7 @@ ANNOTATION_CAMERA = CameraSettings()
 """What the estimator is told about the camera: nothing beyond a photo's defaults (no true height or pitch)."""
 ANNOTATION_CHUNK = 100
 """Samples per annotation job: each job runs in a fresh process, which bounds pybullet's leak of every
-simulated mesh (~15 MB per throw on a 160x120 depth mesh; see executors.py)."""
+simulated mesh (~15 MB per throw on a 160x120 depth mesh; see workers.py)."""
 
 
 def _backend_name(depth_backend: str) -> str:
@@ -333,8 +373,8 @@ def annotate(folder: str | Path, *, depth_backend: str = "prior", model: Optiona
     ``generate``), so several estimators can be compared on one data set.
     """
     from ..depth import get_backend
-    from .executors import run_jobs
 
+    pool = make_pool("local", workers)
     folder = Path(folder)
     manifest = load_manifest(folder)
     if manifest.get("status") != "complete":
@@ -364,27 +404,15 @@ def annotate(folder: str | Path, *, depth_backend: str = "prior", model: Optiona
     shards = manifest["shards"]
     todo = [s for s in shards if not (out / Path(s["file"]).name).is_file()]
     done_samples = manifest["n"] - sum(s["stop"] - s["start"] for s in todo)
-    jobs = [{"task": "annotate", "shard_path": str(folder / s["file"]), "out_name": Path(s["file"]).name,
-             "backend": name, "model": model, "config": config_to_dict(cfg), "rows": (a, min(a + ANNOTATION_CHUNK, n))}
-            for s in todo for n in [s["stop"] - s["start"]] for a in range(0, n, ANNOTATION_CHUNK)]
-    chunks: dict[str, dict] = {}
-    expected = {Path(s["file"]).name: -(-(s["stop"] - s["start"]) // ANNOTATION_CHUNK) for s in todo}
-    written: list[str] = []
-
-    def on_result(job: dict, data: bytes) -> None:
-        # A shard is written once all its chunks are in, rows in order: the same bytes as one job would give.
-        parts = chunks.setdefault(job["out_name"], {})
-        parts[job["rows"][0]] = shardio.decode(data)
-        if len(parts) == expected[job["out_name"]]:
-            ordered = [parts[k] for k in sorted(parts)]
-            merged = {k: np.concatenate([p[k] for p in ordered]) for k in ordered[0]}
-            atomic_write(out / job["out_name"], shardio.encode(merged))
-            written.append(job["out_name"])
-            del chunks[job["out_name"]]
+    pieces = {s["file"]: piece_plan(0, s["stop"] - s["start"], ANNOTATION_CHUNK) for s in todo}
+    jobs = [{"shard_path": str(folder / file), "shard": Path(file).name, "backend": name, "model": model,
+             "config": config_to_dict(cfg), "rows": rows} for file, rows_of_shard in pieces.items()
+            for rows in rows_of_shard]
+    annotated = _ShardAssembly(out, {Path(file).name: len(p) for file, p in pieces.items()})
 
     t0 = time.perf_counter()
     with _Bar(progress, f"annotate {name}", manifest["n"], done_samples) as bar:
-        run_jobs(jobs, on_result, workers=workers, executor="local", progress=bar.advance)
+        _run(pool, _annotate_piece, jobs, annotated, 1, bar.advance)
     seconds = time.perf_counter() - t0
     ok = 0
     for s in shards:
@@ -395,19 +423,17 @@ def annotate(folder: str | Path, *, depth_backend: str = "prior", model: Optiona
                                  "dataset_code_revision": manifest.get("code_revision"),
                                  "code_revision": code_revision()})
     return {"out": str(out), "backend": name, "samples": manifest["n"], "simulated": ok,
-            "annotated": sorted(written), "seconds": seconds}
+            "annotated": sorted(Path(s["file"]).name for s in todo), "seconds": seconds}
 
 
-def _annotate_shard(job: dict, tick) -> bytes:
+def _annotate_piece(job: dict) -> dict[str, np.ndarray]:
+    """Rows [first, end) of the shard ``job["shard_path"]``, annotated in this (worker) process and stacked."""
+    _quiet_notes()
     from ..depth import get_backend
     from ..geometry import scene_geometry
     from ..physics import Launch, simulate
 
     cfg = config_from_dict(job["config"])
-    if job["backend"] in ("learned", "hf"):
-        import torch
-
-        torch.set_num_threads(1)  # one worker process per core is the parallelism; more threads only contend
     key = ("backend", job["backend"], job["model"])
     if key not in _worker_cache:
         _worker_cache[key] = get_backend(DepthSettings(backend=job["backend"], model=job["model"]))
@@ -445,8 +471,8 @@ def _annotate_shard(job: dict, tick) -> bytes:
         except BouncecompError as exc:  # a throw the estimated scene cannot hold is data, not a failure
             row["note"] = str(exc)
         rows.append(row)
-        tick(1)
-    return shardio.encode(shardio.stack(rows))
+        report_progress()
+    return shardio.stack(rows)
 
 
 # ---------------------------------------------------------------------------

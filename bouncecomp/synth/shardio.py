@@ -52,12 +52,6 @@ def remove_stale_temporaries(folder: Path) -> int:
     return n
 
 
-def decode(data: bytes) -> dict[str, np.ndarray]:
-    """The arrays of ``encode``'s bytes."""
-    with np.load(io.BytesIO(data), allow_pickle=False) as z:
-        return {k: z[k] for k in z.files}
-
-
 def read(path: Path) -> dict[str, np.ndarray]:
     """All arrays of a shard, loaded (no pickle)."""
     with np.load(path, allow_pickle=False) as z:
