@@ -352,6 +352,22 @@ def test_shards_hold_every_field(small_set):
     assert z["scene_id"].tolist() == [i // 5 for i in range(SHARD)]
 
 
+def test_a_shard_does_not_depend_on_how_its_samples_were_split(small_set, tmp_path):
+    """One shard (n < --shard-size) is made in one-scene jobs over the workers: the same bytes with 1 or 2,
+    and the same samples as two shards of 10."""
+    assert dataset.piece_plan(0, N, 5) == [(0, 5), (5, 10), (10, 15), (15, 20)]
+    assert dataset.piece_plan(12, 20, 5) == [(12, 15), (15, 20)]
+    one, two = tmp_path / "w1", tmp_path / "w2"
+    dataset.generate(one, n=N, config="paper", seed=SEED, workers=1, shard_size=1000)
+    dataset.generate(two, n=N, config="paper", seed=SEED, workers=2, shard_size=1000)
+    assert list(shard_bytes(one)) == ["shard-00000.npz"]
+    assert shard_bytes(one) == shard_bytes(two)
+    whole = shardio.read(one / "shards" / "shard-00000.npz")
+    halves = [shardio.read(small_set / "shards" / f"shard-0000{k}.npz") for k in (0, 1)]
+    for key in dataset.FIELDS:
+        assert np.array_equal(whole[key], np.concatenate([h[key] for h in halves])), key
+
+
 @pytest.mark.slow
 def test_ray_executor_matches_local_processes(small_set, tmp_path):
     ray = pytest.importorskip("ray")

@@ -16,8 +16,12 @@ Determinism: sample ``i`` is a function of (config, seed, i) alone (see
 ``samples.py``), shards are written with fixed zip metadata (``shardio.py``), and
 every worker runs on one CPU with one thread of everything
 (``workers.prepare_worker``); so the same seed gives the same bytes whatever the
-worker count or executor. Resuming: a finished shard is never rewritten; shards
-are renamed into place only when complete.
+worker count or executor. Work is split below the shard: a job is one scene's
+views (``_generate_piece``), so a data set of any size keeps every worker busy,
+and a shard is assembled from its pieces, in sample order, once all of them are
+in (``_ShardAssembly``): the same bytes as one process making the whole shard.
+Resuming: a finished shard is never rewritten; shards are renamed into place
+only when complete (the pieces of an unfinished one are made again).
 """
 from __future__ import annotations
 
@@ -222,6 +226,12 @@ class _Bar:
 # ---------------------------------------------------------------------------
 # Generate
 # ---------------------------------------------------------------------------
+GENERATE_RECYCLE = 1000
+"""Samples a worker makes before a fresh process takes its place: pybullet never frees a scene's
+collision mesh (~0.5 MB per ground-truth throw in a room), and a new process costs a few seconds
+(imports, GL context, shader compiles)."""
+
+
 def piece_plan(start: int, stop: int, piece: int) -> list[tuple[int, int]]:
     """Samples [start, stop) cut at the multiples of ``piece``: (first, end) of each job."""
     edges = [start, *range((start // piece + 1) * piece, stop, piece), stop]
@@ -288,15 +298,16 @@ def generate(out: str | Path, *, n: int, config: str = "paper", seed: int = 0, w
 
     todo = [(k, a, b) for k, a, b in plan if not (shards_dir / shard_name(k)).is_file()]
     done_samples = n - sum(b - a for _, a, b in todo)
-    pieces = {shard_name(k): [(a, b)] for k, a, b in todo}
+    # A job is one scene's views: the room is built once per scene anyway, so smaller jobs cost only a
+    # message each, and they spread a data set of any size over every worker.
+    pieces = {shard_name(k): piece_plan(a, b, cfg.views_per_scene) for k, a, b in todo}
     jobs = [{"config": config_to_dict(cfg), "seed": int(seed), "shard": name, "rows": rows}
             for name, rows_of_shard in pieces.items() for rows in rows_of_shard]
     shards = _ShardAssembly(shards_dir, {name: len(p) for name, p in pieces.items()})
 
     t0 = time.perf_counter()
     with _Bar(progress, "generate", n, done_samples) as bar:
-        # A shard per job, each in a fresh process: pybullet never frees a room's collision mesh.
-        _run(pool, _generate_piece, jobs, shards, 1, bar.advance)
+        _run(pool, _generate_piece, jobs, shards, max(1, GENERATE_RECYCLE // cfg.views_per_scene), bar.advance)
     seconds = time.perf_counter() - t0
     manifest["status"] = "complete"
     manifest["counts"] = {"samples": n, "shards": len(plan), "scenes": n_scenes,
