@@ -1,4 +1,4 @@
-"""ProcRooms (bouncecomp.synth): rooms, cameras, rendering, ground truth, shards, executors, CLI.
+"""ProcRooms (bouncecomp.synth): rooms, cameras, rendering, ground truth, shards, the work split, CLI.
 
 One small data set (20 samples, paper config, two shards) is generated once
 per module and shared; the tests that need GL skip with the reason when the
@@ -24,6 +24,7 @@ from bouncecomp.synth.rooms import generate_room
 from bouncecomp.synth.samples import RoomCache, make_sample, synth_config, usable_room
 from bouncecomp.synth.shapes import Part, inside, part_footprint, polygons_overlap, raycast, solid_mesh
 from bouncecomp.synth.views import View, sample_view
+from bouncecomp.workers import atomic_write
 
 SEED = 7
 N, SHARD = 20, 10
@@ -290,7 +291,7 @@ def test_encode_is_byte_identical_and_loadable(tmp_path):
     arrays = {"b": np.arange(6, dtype=np.float16).reshape(2, 3), "a": np.array(["x", "yz"]), "c": np.ones(3, bool)}
     data = shardio.encode(arrays)
     assert data == shardio.encode(dict(reversed(list(arrays.items()))))
-    shardio.write_atomic(tmp_path / "s.npz", data)
+    atomic_write(tmp_path / "s.npz", data)
     assert not list(tmp_path.glob(".tmp-*"))
     back = shardio.read(tmp_path / "s.npz")
     assert all(np.array_equal(back[k], arrays[k]) for k in arrays)
@@ -352,53 +353,20 @@ def test_shards_hold_every_field(small_set):
     assert z["scene_id"].tolist() == [i // 5 for i in range(SHARD)]
 
 
-def _sleep_or_fail(job: dict) -> bytes:
-    """A worker job for the executor test: fail at once, or sleep."""
-    import time
-
-    if job["fail"]:
-        raise ValueError("this job fails")
-    time.sleep(job["sleep"])
-    return b""
-
-
-def test_a_failing_job_ends_the_local_run_at_once():
-    import multiprocessing
-    import time
-
-    from bouncecomp.synth import executors
-
-    t0 = time.time()
-    with pytest.raises(ValueError, match="this job fails"):
-        executors._run_local([{"fail": False, "sleep": 60}, {"fail": True}, {"fail": False, "sleep": 60}],
-                             lambda job, out: None, 2, None, job_fn=_sleep_or_fail)
-    assert time.time() - t0 < 30  # not the 60 s the job in flight would take
-    assert not multiprocessing.active_children()
-
-
-def _thread_env(job: dict) -> bytes:
-    """A worker job for the executor test: the thread-pool variables the worker was started with."""
-    import os
-
-    return json.dumps({k: os.environ.get(k) for k in job["keys"]}).encode()
-
-
-def test_local_workers_start_with_single_threaded_math_libraries(monkeypatch):
-    import os
-
-    from bouncecomp.synth import executors
-
-    for k in executors.THREAD_ENV:
-        monkeypatch.delenv(k, raising=False)
-    seen = []
-    executors._run_local([{"keys": list(executors.THREAD_ENV)}], lambda job, out: seen.append(json.loads(out)), 1,
-                         None, job_fn=_thread_env)
-    assert seen == [executors.THREAD_ENV]
-    assert not any(k in os.environ for k in executors.THREAD_ENV)  # this process's environment is as it was
-    monkeypatch.setenv("OMP_NUM_THREADS", "3")  # a value the user set wins
-    executors._run_local([{"keys": ["OMP_NUM_THREADS"]}], lambda job, out: seen.append(json.loads(out)), 1,
-                         None, job_fn=_thread_env)
-    assert seen[-1] == {"OMP_NUM_THREADS": "3"}
+def test_a_shard_does_not_depend_on_how_its_samples_were_split(small_set, tmp_path):
+    """One shard (n < --shard-size) is made in one-scene jobs over the workers: the same bytes with 1 or 2,
+    and the same samples as two shards of 10."""
+    assert dataset.piece_plan(0, N, 5) == [(0, 5), (5, 10), (10, 15), (15, 20)]
+    assert dataset.piece_plan(12, 20, 5) == [(12, 15), (15, 20)]
+    one, two = tmp_path / "w1", tmp_path / "w2"
+    dataset.generate(one, n=N, config="paper", seed=SEED, workers=1, shard_size=1000)
+    dataset.generate(two, n=N, config="paper", seed=SEED, workers=2, shard_size=1000)
+    assert list(shard_bytes(one)) == ["shard-00000.npz"]
+    assert shard_bytes(one) == shard_bytes(two)
+    whole = shardio.read(one / "shards" / "shard-00000.npz")
+    halves = [shardio.read(small_set / "shards" / f"shard-0000{k}.npz") for k in (0, 1)]
+    for key in dataset.FIELDS:
+        assert np.array_equal(whole[key], np.concatenate([h[key] for h in halves])), key
 
 
 @pytest.mark.slow
