@@ -70,3 +70,15 @@ assert shot.resim["mode"] == "full" and len(shot.frames)
 """)
     assert "bouncecomp.resim.resimulate" in loaded and "bouncecomp.depth.net" in loaded
     assert not [m for m in loaded if m.startswith(ABOVE)], loaded
+
+
+def test_every_package_is_in_the_install_list():
+    """pyproject lists its packages by hand (to map presets/ and models/): a new one must be named there,
+    or a non-editable install lacks it."""
+    import tomllib
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parent.parent
+    listed = set(tomllib.loads((root / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"])
+    found = {".".join(p.parent.relative_to(root).parts) for p in (root / "bouncecomp").rglob("__init__.py")}
+    assert found <= listed, sorted(found - listed)

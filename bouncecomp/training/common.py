@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import io
 import json
 import time
 from dataclasses import dataclass
@@ -14,6 +15,7 @@ import torch
 
 from ..errors import InputError
 from ..evaluate.plot import line_plot
+from ..workers import atomic_write
 
 LICENCE = "MIT, like the code: trained only on data this project generates"
 """Every card's licence: the networks have seen nothing but the project's own data."""
@@ -29,11 +31,11 @@ def resolve_device(name: str) -> torch.device:
 
 
 def save_checkpoint(path: Path, state: dict, history: list[dict]) -> None:
-    """``state`` (tensors, numbers, strings) and the per-epoch log, written beside ``path`` and renamed
-    into place: an interrupted save leaves the previous checkpoint."""
-    tmp = path.with_suffix(".tmp")
-    torch.save({**state, "history": json.dumps(history)}, tmp)
-    tmp.replace(path)
+    """``state`` (tensors, numbers, strings) and the per-epoch log, written atomically: an interrupted
+    save leaves the previous checkpoint."""
+    buf = io.BytesIO()
+    torch.save({**state, "history": json.dumps(history)}, buf)
+    atomic_write(path, buf.getvalue())
 
 
 def load_checkpoint(path: Path, device: torch.device) -> Optional[tuple[dict, list[dict]]]:
