@@ -245,6 +245,9 @@ class Scene:
     geometry: SceneGeometry
     timings: dict[str, float] = field(default_factory=dict)
     notes: list[str] = field(default_factory=list)
+    encoding: Optional[np.ndarray] = None
+    """(C,) float32: the learned depth network's image encoding of ``work``, from the same pass as the
+    depth (None with another backend); the re-simulation networks read it."""
 
 
 SCENE_SETTINGS = ("camera", "depth", "geometry", "seed")
@@ -293,7 +296,12 @@ def estimate_scene(photo: str | Path | Photo, config: Optional[ShotConfig] = Non
     backend_name = resolve_name(cfg.depth.backend)
     if cfg.depth.backend == "auto":
         notes.append(f"depth backend auto -> {backend_name}")
-    depth = get_backend(replace(cfg.depth, backend=backend_name)).estimate(work, Kw, camera.settings)
+    backend = get_backend(replace(cfg.depth, backend=backend_name))
+    encoding = None
+    if hasattr(backend, "estimate_with_encoding"):  # the learned network: keep what re-simulation reads
+        depth, encoding = backend.estimate_with_encoding(work, Kw, camera.settings)
+    else:
+        depth = backend.estimate(work, Kw, camera.settings)
     done("depth", t0)
 
     t0 = time.perf_counter()
@@ -305,7 +313,8 @@ def estimate_scene(photo: str | Path | Photo, config: Optional[ShotConfig] = Non
     if geo.gravity_source == "pitch":
         notes.append(f"no floor found: gravity from --pitch {camera.settings.pitch_or_level:g} deg")
     done("geometry", t0)
-    return Scene(cfg, photo, work, scale, K, Kw, camera, backend_name, raw_depth, depth, geo, timings, notes)
+    return Scene(cfg, photo, work, scale, K, Kw, camera, backend_name, raw_depth, depth, geo, timings, notes,
+                 encoding)
 
 
 def throw_into(scene: Scene, config: ShotConfig, *, world: Optional[World] = None,
@@ -340,7 +349,7 @@ def throw_into(scene: Scene, config: ShotConfig, *, world: Optional[World] = Non
 
         final, geo, depth, resim_info = resimulate(cfg, scene.work, Kw, depth, geo, launch, simulated,
                                                    raw=scene.raw_depth, upright=scene.camera.upright,
-                                                   camera=scene.camera.settings)
+                                                   camera=scene.camera.settings, encoding=scene.encoding)
         notes.append(f"re-simulation {cfg.resim}: " + ", ".join(f"{k} {v}" for k, v in resim_info.items()
                                                                  if k != "mode"))
     done("resim", t0)

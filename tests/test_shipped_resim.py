@@ -113,3 +113,29 @@ def test_they_were_trained_on_the_encoding_of_the_depth_network_that_ships():
     card = weights.read_card("resim")
     shipped = weights.fingerprint(weights.models_dir() / "depth_net.safetensors")
     assert card["data"] and all(d["annotation"] == shipped for d in card["data"])
+
+
+def test_a_full_shot_runs_the_depth_network_once_and_matches_a_second_pass(tmp_path, monkeypatch):
+    """The image encoding comes from the shot's own depth pass; re-computing it gives the same shot."""
+    from dataclasses import replace
+
+    import cv2
+
+    from bouncecomp.config import DepthSettings, ShotConfig
+    from bouncecomp.depth import net
+    from bouncecomp.evaluate.boxrooms import render_box_room
+    from bouncecomp.pipeline import estimate_scene, throw_into
+
+    v = render_box_room(11, width=320, height=240)
+    photo = tmp_path / "room.png"
+    cv2.imwrite(str(photo), v.rgb[..., ::-1])
+    calls = []
+    real = net.predict
+    monkeypatch.setattr(net, "predict", lambda *a, **k: calls.append(1) or real(*a, **k))
+    cfg = ShotConfig(depth=DepthSettings(backend="learned"), resim="full")
+    scene = estimate_scene(photo, cfg)
+    shot = throw_into(scene, cfg)
+    assert len(calls) == 1 and scene.encoding is not None
+    again = throw_into(replace(scene, encoding=None), cfg)  # the encoding computed inside resimulate
+    assert len(calls) == 2
+    np.testing.assert_array_equal(shot.frames.position, again.frames.position)

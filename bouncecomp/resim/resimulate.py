@@ -215,7 +215,8 @@ def continue_launch(traj: Trajectory, spin: np.ndarray):
 
 def resimulate(cfg: ShotConfig, rgb: np.ndarray, Kw: Intrinsics, depth: DepthMap, geo: SceneGeometry,
                launch: Launch, simulated: Trajectory, *, raw: Optional[DepthMap] = None,
-               upright: Optional[Upright] = None, camera: Optional[CameraSettings] = None):
+               upright: Optional[Upright] = None, camera: Optional[CameraSettings] = None,
+               encoding: Optional[np.ndarray] = None):
     """Equation 3, X' = G(I, S(H(I, Z0, X0), rho)), or the part of it ``cfg.resim`` asks for.
 
     ``rgb`` (H, W, 3) uint8 and ``Kw`` are the processed photo's; ``depth`` and ``geo`` the scene the
@@ -223,7 +224,8 @@ def resimulate(cfg: ShotConfig, rgb: np.ndarray, Kw: Intrinsics, depth: DepthMap
     lines or the user, and its camera settings) hold the rescaled floor upright as the first geometry
     did; without them (the evaluation's samples) the floor is the depth's own. ``raw`` is the
     network's depth before the geometry made it consistent with the floor: H rescales that one, as in
-    training.
+    training. ``encoding`` is the depth network's image encoding of ``rgb`` when the shot's depth pass
+    already made it (else it runs here).
 
     In ``full``, a correction by G that gains the ball energy is kept only up to
     where the gain starts, and the ball is simulated on from there; ``info`` says so.
@@ -246,7 +248,8 @@ def resimulate(cfg: ShotConfig, rgb: np.ndarray, Kw: Intrinsics, depth: DepthMap
         raise BackendUnavailable("the re-simulation", "it needs the image encoder of the learned depth network, "
                                  "whose weights are not in the models folder; use --resim off")
     models = load_models()
-    _, encoding = LearnedDepth(weights_path()).predict(rgb, Kw)
+    if encoding is None:
+        _, encoding = LearnedDepth(weights_path()).predict(rgb, Kw)
     x0 = network_states(simulated)
     geo1, sim1, depth1 = geo, simulated, depth
     if cfg.resim == "depth" and measured:
