@@ -42,7 +42,8 @@ def test_only_the_cli_imports_the_trainers():
 import importlib, pkgutil, bouncecomp
 def walk(path, prefix):
     for m in pkgutil.iter_modules(path, prefix):
-        if not m.name.startswith(("bouncecomp.training", "bouncecomp.cli")):
+        # (__main__ runs the CLI when imported: it is `python -m bouncecomp`)
+        if not m.name.startswith(("bouncecomp.training", "bouncecomp.cli", "bouncecomp.__main__")):
             module = importlib.import_module(m.name)
             if m.ispkg:
                 walk(module.__path__, m.name + ".")
