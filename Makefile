@@ -22,7 +22,7 @@ $(STAMP): pyproject.toml Makefile
 	@[ -x $(VPY) ] || $(PY) -m venv $(VENV)
 	$(VPY) -m pip install -q --upgrade pip
 	$(VPY) -m pip install -q torch==2.13.0
-	$(VPY) -m pip install -q -e '.[dev]'
+	$(VPY) -m pip install -q -e '.[dev,usd]'
 	$(VPY) -m pip install -q --no-deps pyrender==0.1.45
 	@touch $(STAMP)
 

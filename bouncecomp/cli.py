@@ -19,6 +19,7 @@ import typer
 from typer.core import TyperGroup
 from rich.console import Console
 from rich.logging import RichHandler
+from rich.markup import escape
 from rich.table import Table
 
 from . import __version__
@@ -77,7 +78,7 @@ def _setup_logging(quiet: bool) -> None:
 
 def _fail(exc: Exception) -> None:
     if isinstance(exc, BouncecompError):
-        err.print(f"[bold red]error:[/] {exc}")
+        err.print(f"[bold red]error:[/] {escape(str(exc))}")
         raise typer.Exit(exc.exit_code)
     if os.environ.get("BOUNCECOMP_TRACEBACK"):
         raise exc
@@ -145,6 +146,9 @@ def _shot_options(
     gif: Annotated[Optional[bool], typer.Option("--gif/--no-gif", help="Write a small preview GIF [default: on].")] = None,
     strobe: Annotated[Optional[bool], typer.Option("--strobe/--no-strobe", help="Write the strobe still [default: on].")] = None,
     strobe_every: Annotated[Optional[int], typer.Option(help="Frames between strobe copies; 0 = about 12 copies [default: 0].")] = None,
+    usd: Annotated[Optional[bool], typer.Option("--usd/--no-usd", help="Also write <stem>.usd: the camera, the scene as a holdout, the animated ball (needs usd-core).")] = None,
+    track: Annotated[Optional[bool], typer.Option("--track/--no-track", help="Also write the ball's 2D track: <stem>_track.csv and an After Effects script <stem>_track.jsx.")] = None,
+    nuke: Annotated[Optional[bool], typer.Option("--nuke/--no-nuke", help="Also write Nuke .chan files of the camera and the ball.")] = None,
     video: Annotated[Optional[bool], typer.Option("--video/--no-video", help="Write <stem>.mp4.")] = None,
     frames: Annotated[Optional[bool], typer.Option("--frames/--no-frames", help="Write the PNG sequences.")] = None,
     debug: Annotated[bool, typer.Option(help="Also write scene.ply and a coloured depth preview.")] = False,
@@ -211,7 +215,8 @@ def build_config(opts: dict, photo: Optional[Path]):
                       motion_blur=o["motion_blur"], shutter=o["shutter"]),
         export=update(cfg.export, fps=o["fps"], start_frame=o["start_frame"], video=o["video"],
                       frames=o["frames"], debug=o["debug"] or None, bit_depth=o["bit_depth"], exr=o["exr"],
-                      prores=o["prores"], gif=o["gif"], strobe=o["strobe"], strobe_every=o["strobe_every"]),
+                      prores=o["prores"], gif=o["gif"], strobe=o["strobe"], strobe_every=o["strobe_every"],
+                      usd=o["usd"], track=o["track"], nuke=o["nuke"]),
     )
     cfg = update(cfg, resim=o["resim"], seed=o["seed"])
     if o["depth"] is not None and o["depth_backend"] is None:
@@ -233,11 +238,12 @@ def render_cmd(
 ) -> None:
     _setup_logging(quiet or as_json)
     with _boundary("nothing was written"):
-        from .export import check_output_root, write_shot
+        from .export import check_exports, check_output_root, write_shot
         from .pipeline import compose
 
         cfg, photo = build_config(shot, photo)
         check_output_root(out_dir)
+        check_exports(cfg.export)
 
         def on_stage(name: str, seconds: float) -> None:
             if not (quiet or as_json):
@@ -600,9 +606,10 @@ def batch_cmd(
     try:
         # The photos come from INPUT; the placeholder only satisfies build_config's single-photo check.
         cfg, _ = build_config(shot, Path())
-        from .export import check_output_root
+        from .export import check_exports, check_output_root
 
         check_output_root(out_dir)
+        check_exports(cfg.export)
         runner = make_pool(executor, workers, address)  # checks the flags before any photo is read
         plan = batch.plan_batch(inputs, variant_configs(cfg, shot["variants"]), out_dir,
                                 recursive=recursive, force=force)

@@ -349,6 +349,12 @@ class ExportSettings:
     """Write <stem>_strobe.png: the ball at every k-th step in one still, warm early, cool late."""
     strobe_every: int = 0
     """Step between strobe copies in frames; 0 = pick so about 12 copies show."""
+    usd: bool = False
+    """Also write <stem>.usd: camera, scene mesh as a holdout, the ball's animated transform (needs usd-core)."""
+    track: bool = False
+    """Also write <stem>_track.csv (the ball's pixel track) and <stem>_track.jsx (an After Effects null)."""
+    nuke: bool = False
+    """Also write <stem>_camera.chan and <stem>_ball.chan for Nuke's Camera and Axis nodes."""
 
 
 @dataclass(frozen=True)
@@ -470,7 +476,7 @@ _RULES = (
     ("export.bit_depth", "--bit-depth", lambda v: v in (8, 16) and _int(v), "8 or 16"),
     ("export.strobe_every", "--strobe-every", lambda v: _int(v) and v >= 0, "a whole number >= 0"),
     *((f"export.{k}", f"--{k}/--no-{k}", _bool, "true or false")
-      for k in ("video", "frames", "debug", "exr", "prores", "gif", "strobe")),
+      for k in ("video", "frames", "debug", "exr", "prores", "gif", "strobe", "usd", "track", "nuke")),
     ("geometry.max_triangles", "--max-triangles", lambda v: _int(v) and 100 <= v <= 10 ** 7,
      "a whole number in [100, 10000000]"),
     ("geometry.discontinuity", "geometry.discontinuity", lambda v: _num(v) and v > 0, "a positive number"),

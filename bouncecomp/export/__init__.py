@@ -13,6 +13,9 @@ four-digit padding, the VFX convention)::
     <stem>_shadow.mov               --prores: the matte, ProRes 4444 (no alpha)
     <stem>_preview.gif              <= 480 px, <= 12 fps
     <stem>_strobe.png               every k-th ball in one still, warm early, cool late
+    <stem>.usd                      --usd: camera, scene holdout, animated ball (export/usd.py)
+    <stem>_track.csv, _track.jsx    --track: the ball's 2D track, an After Effects null (export/track.py)
+    <stem>_camera.chan, _ball.chan  --nuke: Nuke Camera and Axis animation (export/nuke.py)
     trajectory.json                 the motion, and under "outputs" every pass written here
     shot.toml                       the resolved config, to re-run the shot
 
@@ -49,10 +52,10 @@ from pathlib import Path
 
 import numpy as np
 
-from . import __version__
-from .config import save_shot
-from .errors import BackendUnavailable, InputError, ShotError
-from .workers import atomic_write
+from .. import __version__
+from ..config import save_shot
+from ..errors import BackendUnavailable, InputError, ShotError
+from ..workers import atomic_write
 
 TRAJECTORY_FORMAT = 2
 """2: adds "outputs" (every file and sequence written, with its encoding)."""
@@ -106,7 +109,7 @@ def ball_srgb(crop, width: int, height: int, bits: int = 8) -> np.ndarray:
     renderer works in linear light; an 8- or 16-bit PNG or video is read as sRGB.
     Where alpha is 0 every channel is 0: no stray colour for an editor to find.
     """
-    from .render import linear_to_srgb
+    from ..render import linear_to_srgb
 
     if bits not in (8, 16):
         raise ValueError(f"bit depth must be 8 or 16, got {bits}")
@@ -125,7 +128,7 @@ def shadow_matte(crop, width: int, height: int, bits: int | None = 8) -> np.ndar
     no shadow. bits=8 or 16: uint8/uint16 codes of the sRGB-encoded matte (see
     the module docstring for why it is encoded); bits=None: float32 linear m.
     """
-    from .render import linear_to_srgb
+    from ..render import linear_to_srgb
 
     linear = bits is None
     if not linear and bits not in (8, 16):
@@ -537,13 +540,41 @@ def _write_frames(shot, tmp: Path, stem: str) -> list[dict]:
 
 def write_strobe(shot, path: Path) -> list[int]:
     """Write ``<stem>_strobe.png`` (see render/strobe.py); return the frame indices it shows."""
-    from .render.strobe import strobe_image
+    from ..render.strobe import strobe_image
 
     image, shown = strobe_image(
         shot.photo.rgb, shot.ball, shot.shadow or [], np.linalg.norm(shot.frames.position, axis=1),
         shot.track()["uv"], every=shot.config.export.strobe_every)
     _write_png(path, image)
     return [int(i) for i in shown]
+
+
+def write_handoff(shot, folder: Path, stem: str) -> list[dict]:
+    """The files for other tools that ``shot.config.export`` asks for (USD, 2D track, Nuke .chan), written
+    into ``folder``; return their "outputs" entries."""
+    ex = shot.config.export
+    outputs: list[dict] = []
+    if ex.usd:
+        from .usd import write_usd
+
+        outputs.append(write_usd(shot, folder / f"{stem}.usd"))
+    if ex.track:
+        from .track import write_track
+
+        outputs += write_track(shot, folder, stem)
+    if ex.nuke:
+        from .nuke import write_chan
+
+        outputs += write_chan(shot, folder, stem)
+    return outputs
+
+
+def check_exports(settings) -> None:
+    """Refuse, before any work, an export (ExportSettings) whose optional library is missing, with its install hint."""
+    if settings.usd:
+        from .usd import import_usd
+
+        import_usd()
 
 
 def check_output_root(out_root: str | Path) -> None:
@@ -566,7 +597,7 @@ def write_shot(shot, out_root: str | Path, *, name: str | None = None) -> Path:
     What is written follows ``shot.config.export`` (see the module docstring for
     the layout); trajectory.json lists it under "outputs".
     """
-    from .geometry import write_ply
+    from ..geometry import write_ply
 
     out_root = Path(out_root)
     cfg = shot.config
@@ -580,11 +611,13 @@ def write_shot(shot, out_root: str | Path, *, name: str | None = None) -> Path:
     try:
         start = cfg.export.start_frame
         K = shot.intrinsics
+        check_exports(cfg.export)  # fail before any frame is made, with the install hint
         outputs = _write_frames(shot, tmp, stem)
         if cfg.export.strobe and shot.ball:
             shown = write_strobe(shot, tmp / f"{stem}_strobe.png")
             outputs.append({"pass": "strobe", "path": f"{stem}_strobe.png", "format": "png", "colour": "sRGB",
                             "frames": [start + i for i in shown]})
+        outputs += write_handoff(shot, tmp, stem)
         outputs += [{"pass": "trajectory", "path": "trajectory.json", "format": "json"},
                     {"pass": "config", "path": "shot.toml", "format": "toml"}]
         if cfg.export.debug:
@@ -648,7 +681,7 @@ def write_calibration(rgb: np.ndarray, camera, out_dir: str | Path, stem: str) -
 
     ``rgb`` is the image the lines were found on, ``camera`` the pipeline's CameraUsed.
     """
-    from .calibrate import overlay
+    from ..calibrate import overlay
 
     out_dir = Path(out_dir)
     paths = [out_dir / f"{stem}_calibration.png", out_dir / f"{stem}_calibration.json"]
