@@ -75,14 +75,8 @@ def read_card(name: str, folder: str | Path | None = None) -> dict:
 
 
 def write_card(card: Mapping[str, Any], name: str, folder: str | Path) -> Path:
-    """Write ``card`` as ``<folder>/<name>.json`` (indented JSON), renamed into place like the weights;
-    returns the path."""
-    path = card_path(name, folder)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(card, indent=2) + "\n", encoding="utf-8")
-    os.replace(tmp, path)
-    return path
+    """Write ``card`` as ``<folder>/<name>.json`` (indented JSON), atomically like the weights; returns the path."""
+    return atomic_write(card_path(name, folder), (json.dumps(card, indent=2) + "\n").encode("utf-8"))
 
 
 def fingerprint(path: str | Path) -> str:
