@@ -42,6 +42,7 @@ def test_only_the_cli_imports_the_trainers():
 import importlib, pkgutil, bouncecomp
 def walk(path, prefix):
     for m in pkgutil.iter_modules(path, prefix):
+        # (__main__ runs the CLI when imported: it is `python -m bouncecomp`)
         if not m.name.startswith(("bouncecomp.training", "bouncecomp.cli", "bouncecomp.__main__")):
             module = importlib.import_module(m.name)
             if m.ispkg:
