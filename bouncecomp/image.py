@@ -7,8 +7,8 @@ that names the path and says what is wrong in one line, never a traceback.
 What "robust" covers here:
 
 - formats JPEG (and MPO, the multi-picture JPEG some cameras write), PNG, WebP,
-  TIFF and BMP; other formats Pillow could open (EPS runs Ghostscript, for one)
-  are refused on purpose;
+  TIFF, BMP and HEIF/HEIC (phone photos, through pillow-heif); other formats Pillow
+  could open (EPS runs Ghostscript, for one) are refused on purpose;
 - EXIF orientation applied, so rows and columns are the ones the viewer shows;
 - every colour mode -- grayscale, palette (with transparency), CMYK, 16-bit and
   float, alpha -- reduced to 8-bit RGB, alpha flattened onto white, an embedded
@@ -47,7 +47,7 @@ _CMS_ERRORS = (ImageCms.PyCMSError,) if ImageCms is not None else ()
 
 __all__ = ["PHOTO_EXTENSIONS", "Photo", "is_photo_path", "load_photo", "photo_intrinsics", "working_copy"]
 
-PHOTO_EXTENSIONS = frozenset({".jpg", ".jpeg", ".png", ".webp", ".tif", ".tiff", ".bmp"})
+PHOTO_EXTENSIONS = frozenset({".jpg", ".jpeg", ".png", ".webp", ".tif", ".tiff", ".bmp", ".heic", ".heif"})
 """File name suffixes (lower case) that :func:`is_photo_path` accepts."""
 
 FULL_FRAME_DIAGONAL_MM = math.hypot(36.0, 24.0)
@@ -60,7 +60,9 @@ guard (179 MP) would refuse them, so the loader applies this one instead."""
 # Pillow plugins whose formats the product promises to read (the JPEG plugin also
 # opens MPO files). Restricting Image.open to these also keeps Pillow from handing
 # a hostile .eps to Ghostscript.
-_PILLOW_FORMATS = ("JPEG", "PNG", "WEBP", "TIFF", "BMP")
+_PILLOW_FORMATS = ("JPEG", "PNG", "WEBP", "TIFF", "BMP", "HEIF")
+_HEIF_BRANDS = ("heic", "heix", "heim", "heis", "hevc", "hevx", "mif1", "msf1")
+"""ftyp brands of HEIF stills with HEVC pictures (what phones write); AVIF stays unsupported."""
 
 # What Pillow's decoders raise on damaged data (plugins differ: the PNG plugin raises
 # SyntaxError, TIFF raises TypeError / KeyError on broken IFDs, zlib errors leak out).
@@ -201,6 +203,11 @@ def _check_file(p: Path, shown: str | os.PathLike) -> None:
 
 def _open_image(fh, shown) -> Image.Image:
     """Identify the file (header only) as one of the supported formats."""
+    import pillow_heif
+
+    # Registers the "HEIF" plugin (once; a repeat only refreshes its options). pillow-heif applies
+    # the file's rotation and mirror itself and leaves EXIF orientation at 1.
+    pillow_heif.register_heif_opener()
     try:
         return Image.open(fh, formats=_PILLOW_FORMATS)
     except UnidentifiedImageError:
@@ -219,11 +226,15 @@ def _unidentified_reason(head: bytes) -> str:
             return f"truncated or corrupt image (starts like a {name} file but its header cannot be read)"
     for magic, name in _OTHER_MAGIC:
         if head.startswith(magic):
-            return f"not an image Pillow can read ({name} is not a supported photo format; use JPEG, PNG, WebP, TIFF or BMP)"
+            return (f"not an image Pillow can read ({name} is not a supported photo format; use JPEG, PNG, WebP, "
+                    "TIFF, BMP or HEIC)")
     if head[4:8] == b"ftyp":
         brand = head[8:12].decode("ascii", "replace")
-        kind = "AVIF" if brand.startswith("avi") else "HEIF/HEIC" if brand[:3] in ("hei", "hev", "mif", "msf") else "ISO media"
-        return f"not an image Pillow can read ({kind} is not a supported photo format; convert it to JPEG or PNG)"
+        if brand in _HEIF_BRANDS:
+            return "truncated or corrupt image (starts like a HEIF/HEIC file but its header cannot be read)"
+        kind = "AVIF" if brand.startswith("avi") else "ISO media"
+        return (f"not an image Pillow can read ({kind} is not a supported photo format; convert it to JPEG, PNG "
+                "or HEIC)")
     if head.startswith(b"RIFF") and head[8:12] == b"WEBP":
         return "truncated or corrupt image (starts like a WebP file but its header cannot be read)"
     return "not an image Pillow can read (unrecognised file contents)"

@@ -223,6 +223,36 @@ def test_no_or_normal_orientation_leaves_pixels(tmp_path):
     assert not any("orientation" in n for n in photo.notes)
 
 
+def _heic(tmp_path, name: str, rgb: np.ndarray, **kwargs) -> str:
+    import pillow_heif
+
+    pillow_heif.register_heif_opener()
+    return save(tmp_path, name, Image.fromarray(rgb), quality=95, **kwargs)
+
+
+def test_heic_from_a_phone_is_read_with_its_orientation_and_focal_length(tmp_path):
+    path = _heic(tmp_path, "phone.heic", quadrants(), exif=exif_with(6, focal_35mm=26))
+    photo = load_photo(path)
+    assert (photo.width, photo.height) == (H, W)  # stored landscape, shown portrait
+    assert_colour(corner(photo.rgb, "tl"), BLUE)
+    assert_colour(corner(photo.rgb, "tr"), RED)
+    assert_colour(corner(photo.rgb, "br"), GREEN)
+    assert photo.focal_35mm == 26
+
+
+def test_a_truncated_heic_is_one_clear_error(tmp_path):
+    path = tmp_path / "cut.heic"
+    data = open(_heic(tmp_path, "whole.heic", noise()), "rb").read()
+    path.write_bytes(data[: len(data) // 2])
+    with pytest.raises(InputError, match="truncated or corrupt image") as info:
+        load_photo(path)
+    assert str(path) in str(info.value) and "\n" not in str(info.value)
+    head = tmp_path / "head.heic"
+    head.write_bytes(data[:20])  # the ftyp box alone
+    with pytest.raises(InputError, match="HEIF/HEIC"):
+        load_photo(head)
+
+
 # ---------------------------------------------------------------------------
 # EXIF focal length and intrinsics
 # ---------------------------------------------------------------------------
@@ -659,11 +689,11 @@ def test_damaged_files_only_raise_input_error(tmp_path, ext):
 # is_photo_path
 # ---------------------------------------------------------------------------
 @pytest.mark.parametrize("name", ["a.jpg", "a.JPEG", "b.png", "c.WebP", "d.tif", "e.TIFF", "f.bmp",
-                                  "dir/g.Jpg"])
+                                  "dir/g.Jpg", "h.heic", "i.HEIF"])
 def test_is_photo_path_accepts(name):
     assert is_photo_path(name)
 
 
-@pytest.mark.parametrize("name", ["a.gif", "b.heic", "c.txt", "jpg", "d.jpg.bak", "e", ".png.swp"])
+@pytest.mark.parametrize("name", ["a.gif", "b.avif", "c.txt", "jpg", "d.jpg.bak", "e", ".png.swp"])
 def test_is_photo_path_rejects(name):
     assert not is_photo_path(name)
