@@ -19,6 +19,18 @@ def real_nyu_dir() -> Path | None:
     return None
 
 
+def room_photo(path: Path) -> Path:
+    """A 160x120 'room' photo at ``path``: a lit wall above a darker floor, with seeded sensor noise."""
+    from PIL import Image
+
+    rng = np.random.default_rng(0)
+    img = np.zeros((120, 160, 3), np.uint8)
+    img[:64] = (200, 190, 170)
+    img[64:] = (120, 90, 60)
+    Image.fromarray(np.clip(img + rng.normal(0, 6, img.shape), 0, 255).astype(np.uint8)).save(path)
+    return path
+
+
 def plane_depth(K: Intrinsics, normal, offset: float, far: float = 8.0) -> np.ndarray:
     """(H, W) z of the plane normal . x + offset = 0 seen from the origin, capped at ``far``.
 

@@ -16,7 +16,6 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
-from PIL import Image
 
 import bouncecomp.export as export
 from bouncecomp import ShotConfig, compose, write_shot
@@ -25,6 +24,8 @@ from bouncecomp.errors import ShotError
 from bouncecomp.render import BallCrop, ShadowCrop, decode_srgb8, linear_to_srgb
 from bouncecomp.render.strobe import strobe_image, strobe_indices, warm_to_cool
 
+from conftest import room_photo
+
 W, H, N, START = 160, 120, 7, 1001
 STEM = "room"
 
@@ -32,17 +33,6 @@ STEM = "room"
 # ---------------------------------------------------------------------------
 # Fixtures
 # ---------------------------------------------------------------------------
-def _room(path: Path) -> Path:
-    """A 160x120 'room': a lit wall above a darker floor, with sensor noise."""
-    rng = np.random.default_rng(0)
-    img = np.zeros((H, W, 3), np.uint8)
-    img[:64] = (200, 190, 170)
-    img[64:] = (120, 90, 60)
-    img = np.clip(img + rng.normal(0, 6, img.shape), 0, 255).astype(np.uint8)
-    Image.fromarray(img).save(path)
-    return path
-
-
 def _synthetic_shadows(shot) -> list[ShadowCrop]:
     """Per frame, a soft elliptical shadow (darkest 0.4) just below the ball's image."""
     track = shot.track()
@@ -63,7 +53,7 @@ def _synthetic_shadows(shot) -> list[ShadowCrop]:
 
 @pytest.fixture(scope="module")
 def base_shot(tmp_path_factory):
-    photo = _room(tmp_path_factory.mktemp("photo") / f"{STEM}.png")
+    photo = room_photo(tmp_path_factory.mktemp("photo") / f"{STEM}.png")
     # The prior depth backend keeps the throw's path independent of the shipped network.
     cfg = ShotConfig(ball=load_ball("basketball"), physics=PhysicsSettings(duration=0.6),
                      depth=DepthSettings(backend="prior"),

@@ -17,7 +17,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from PIL import Image
 from typer.testing import CliRunner
 
 from bouncecomp import ShotConfig, compose, write_shot
@@ -30,17 +29,10 @@ from bouncecomp.export.world import CV_TO_GL, world_frame
 
 from pxr import Usd, UsdGeom  # usd-core: `make setup` installs it (bouncecomp[usd])
 
+from conftest import room_photo
+
 W, H, N, START, FPS = 160, 120, 7, 1001, 10.0
 STEM = "room"
-
-
-def _room(path: Path) -> Path:
-    rng = np.random.default_rng(0)
-    img = np.zeros((H, W, 3), np.uint8)
-    img[:64] = (200, 190, 170)
-    img[64:] = (120, 90, 60)
-    Image.fromarray(np.clip(img + rng.normal(0, 6, img.shape), 0, 255).astype(np.uint8)).save(path)
-    return path
 
 
 def _config(**throw) -> ShotConfig:
@@ -53,7 +45,7 @@ def _config(**throw) -> ShotConfig:
 
 @pytest.fixture(scope="module")
 def photo(tmp_path_factory):
-    return _room(tmp_path_factory.mktemp("photo") / f"{STEM}.png")
+    return room_photo(tmp_path_factory.mktemp("photo") / f"{STEM}.png")
 
 
 @pytest.fixture(scope="module")
