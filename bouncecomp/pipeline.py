@@ -355,8 +355,8 @@ def throw_into(scene: Scene, config: ShotConfig, *, world: Optional[World] = Non
     done("resim", t0)
 
     fps = cfg.export.fps
-    frames = final.resample(fps, cfg.physics.duration)
-    sim_frames = simulated.resample(fps, cfg.physics.duration)
+    frames = final.frames(fps, cfg.physics.duration)
+    sim_frames = simulated.frames(fps, cfg.physics.duration)
     return Shot(cfg, scene.photo, scene.intrinsics, depth, Kw, scene.depth_backend, geo, scene.camera, launch,
                 simulated, final, frames, sim_frames, resim=resim_info, timings=timings, notes=notes)
 

@@ -55,6 +55,14 @@ class Trajectory:
                           interpolate_orientations(self.t, self.orientation, tq), _contacts_at(self.t, self.contacts, tq),
                           dict(self.meta, resampled_fps=fps))
 
+    def frames(self, fps: float, duration: float) -> "Trajectory":
+        """The clip's frames as editors count them: round(duration * fps) of them (at least one), frame k
+        at t[0] + k / fps. A 1.5 s clip at 30 fps is 45 frames and 3 s at 24 is 72; the state at the
+        clip's very end is the first frame of whatever follows, not the clip's last."""
+        n = max(1, int(round(duration * fps)))
+        r = self.resample(fps, max(duration, (n - 1) / fps))
+        return Trajectory(r.t[:n], r.position[:n], r.orientation[:n], r.contacts[:n], r.meta)
+
     def with_position(self, position: np.ndarray, **meta) -> "Trajectory":
         return Trajectory(self.t, np.asarray(position, dtype=np.float64), self.orientation, self.contacts,
                           dict(self.meta, **meta))

@@ -47,7 +47,7 @@ def test_render_writes_every_output(photo, tmp_path):
     assert _outputs(out) == ["room"]  # no temporary folder left behind
     traj = json.loads((shot / "trajectory.json").read_text())
     n = traj["frame_count"]
-    assert n == 7 and traj["fps"] == 10
+    assert n == 6 and traj["fps"] == 10  # 0.6 s at 10 fps
     comp = sorted((shot / "comp").glob("room.*.png"))
     ball = sorted((shot / "ball").glob("room_ball.*.png"))
     assert [p.name for p in comp][:2] == ["room.0001.png", "room.0002.png"] and len(comp) == n
@@ -113,7 +113,7 @@ def test_default_command_and_json(photo, tmp_path, capsys):
         main([str(photo), "--out", str(tmp_path / "o"), "--json", "--no-frames", "--no-video", *FAST])
     assert exc.value.code == 0
     summary = json.loads(capsys.readouterr().out)
-    assert summary["frames"] == 7 and summary["depth_backend"] == "prior"
+    assert summary["frames"] == 6 and summary["depth_backend"] == "prior"
 
 
 def _bad_inputs(tmp_path: Path) -> dict[str, Path]:
@@ -174,7 +174,7 @@ def test_library_compose_touches_no_disk(photo, tmp_path, monkeypatch):
     monkeypatch.chdir(work)
     shot = compose(photo, ShotConfig(physics=PhysicsSettings(duration=0.5), export=ExportSettings(fps=10)))
     assert list(work.iterdir()) == []
-    assert len(shot.ball) == len(shot.frames) == 6
+    assert len(shot.ball) == len(shot.frames) == 5
     assert shot.comp_frame(0).shape == (150, 200, 3)
     assert set(shot.timings) >= {"load", "depth", "geometry", "physics", "render"}
 

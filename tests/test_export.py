@@ -1,6 +1,6 @@
 """The output side: every pass is read back by a real client (ffmpeg, OpenEXR, OpenCV), not by our own code.
 
-One small shot (160x120, 0.6 s at 10 fps = 7 frames, a basketball thrown across
+One small shot (160x120, 0.6 s at 10 fps = 6 frames, a basketball thrown across
 the view so every frame sees it) is composed once per module; each test writes
 it with the export settings it needs. Shadows come from a synthetic matte
 under the ball, so these tests do not depend on the renderer's shadow pass.
@@ -26,7 +26,7 @@ from bouncecomp.render.strobe import strobe_image, strobe_indices, warm_to_cool
 
 from conftest import room_photo
 
-W, H, N, START = 160, 120, 7, 1001
+W, H, N, START = 160, 120, 6, 1001
 STEM = "room"
 
 
@@ -354,7 +354,7 @@ def test_strobe_shows_the_ball_in_separate_places(base_shot, tmp_path):
     # the thin path line joining the copies is eroded away; the copies themselves are 16 px wide
     changed = cv2.erode(changed, np.ones((3, 3), np.uint8), iterations=2)
     n_places, _ = cv2.connectedComponents(changed)
-    assert n_places - 1 == 4  # frames 1, 3, 5, 7 (the label count includes the background)
+    assert n_places - 1 == 3  # frames 1, 3, 5 (the label count includes the background)
 
 
 def test_strobe_is_warm_early_and_cool_late(full):
@@ -378,7 +378,7 @@ def test_strobe_is_warm_early_and_cool_late(full):
 def test_strobe_every_sets_the_step(base_shot, tmp_path):
     d = write_shot(_with(base_shot, strobe_every=3, video=False, frames=False, gif=False), tmp_path)
     outputs = json.loads((d / "trajectory.json").read_text())["outputs"]
-    assert next(o for o in outputs if o["pass"] == "strobe")["frames"] == [1, 4, 7]
+    assert next(o for o in outputs if o["pass"] == "strobe")["frames"] == [1, 4]
 
 
 def _disc(x0: int, y0: int, size: int, color=(0.8, 0.8, 0.8)) -> BallCrop:

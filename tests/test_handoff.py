@@ -31,7 +31,7 @@ from pxr import Usd, UsdGeom  # usd-core: `make setup` installs it (bouncecomp[u
 
 from conftest import room_photo
 
-W, H, N, START, FPS = 160, 120, 7, 1001, 10.0
+W, H, N, START, FPS = 160, 120, 6, 1001, 10.0
 STEM = "room"
 
 

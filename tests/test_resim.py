@@ -249,7 +249,7 @@ def test_full_keeps_g_only_up_to_where_the_ball_gains_energy(tiny_models, tmp_pa
     full = _shot(photo, resim="full", duration=3.0)
     assert full.resim["energy_rise_J_per_kg"] > resimulate.ENERGY_RISE_LIMIT
     assert "gains" in full.resim["fallback"]
-    assert full.frames.t[-1] == pytest.approx(3.0) and np.isfinite(full.frames.position).all()
+    assert full.frames.t[-1] == pytest.approx(3.0 - 1 / full.config.export.fps) and np.isfinite(full.frames.position).all()
     # G's 20 Hz states up to where the gain starts, then the simulation at the physics rate.
     kept = float(full.resim["fallback"].split("kept to ")[1].split(" s")[0])
     t = full.trajectory.t
@@ -279,7 +279,7 @@ def test_same_seed_same_trajectory_other_seed_other(tiny_models, tmp_path):
 
 def test_longer_clips_are_corrected_then_re_simulated_on(tiny_models, tmp_path):
     shot = _shot(_photo(tmp_path), resim="full", duration=3.0)
-    assert shot.frames.t[-1] == pytest.approx(3.0)
+    assert shot.frames.t[-1] == pytest.approx(3.0 - 1 / shot.config.export.fps)
     assert np.isfinite(shot.frames.position).all()
 
 

@@ -36,6 +36,17 @@ def test_resample_frame_count_and_times():
     assert r.contacts.sum() == 1
 
 
+def test_frames_are_counted_as_editors_count_them():
+    t = np.linspace(0.0, 3.0, 721)
+    tr = Trajectory(t, np.stack([t, t ** 2, 3 + t], 1), np.tile([0, 0, 0, 1.0], (len(t), 1)), np.zeros(len(t), bool))
+    for duration, fps, n in ((1.5, 30, 45), (3.0, 24, 72), (1.0, 29.97, 30), (0.01, 30, 1)):
+        f = tr.frames(fps, duration)
+        assert len(f) == n
+        np.testing.assert_allclose(f.t, np.arange(n) / fps)  # frame k at k / fps
+        np.testing.assert_allclose(f.position[:, 0], f.t)  # the states at those times
+    np.testing.assert_array_equal(tr.frames(30, 1.5).position, tr.resample(30, 1.5).position[:45])
+
+
 def test_orientation_interpolation_stays_unit():
     t = np.array([0.0, 1.0])
     q = np.array([[0, 0, 0, 1.0], [0, 0, np.sin(0.5), np.cos(0.5)]])
