@@ -21,6 +21,7 @@ the order ``--focal-px`` > EXIF 35 mm-equivalent focal length > ``--fov``.
 from __future__ import annotations
 
 import contextlib
+import functools
 import io
 import math
 import os
@@ -201,13 +202,18 @@ def _check_file(p: Path, shown: str | os.PathLike) -> None:
         raise InputError("file is empty", path=shown)
 
 
-def _open_image(fh, shown) -> Image.Image:
-    """Identify the file (header only) as one of the supported formats."""
+@functools.cache
+def _register_heif() -> None:
+    """Pillow's "HEIF" plugin, once a process (imported on the first photo, not with this module).
+    pillow-heif applies the file's rotation and mirror itself and leaves EXIF orientation at 1."""
     import pillow_heif
 
-    # Registers the "HEIF" plugin (once; a repeat only refreshes its options). pillow-heif applies
-    # the file's rotation and mirror itself and leaves EXIF orientation at 1.
     pillow_heif.register_heif_opener()
+
+
+def _open_image(fh, shown) -> Image.Image:
+    """Identify the file (header only) as one of the supported formats."""
+    _register_heif()
     try:
         return Image.open(fh, formats=_PILLOW_FORMATS)
     except UnidentifiedImageError:

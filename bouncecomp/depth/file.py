@@ -90,11 +90,19 @@ def resize_depth(z: np.ndarray, valid: np.ndarray, width: int, height: int) -> t
 # ---------------------------------------------------------------------------
 # Readers: Path -> (H, W) float metres, invalid entries left as they are
 # ---------------------------------------------------------------------------
-def _read_bytes(path: Path) -> bytes:
+def _open(path: Path):
     try:
-        return path.read_bytes()
+        return path.open("rb")
     except OSError as exc:
         raise InputError(f"cannot read ({exc.strerror or exc})", path=path) from None
+
+
+def _read_bytes(path: Path) -> bytes:
+    with _open(path) as fh:
+        try:
+            return fh.read()
+        except OSError as exc:
+            raise InputError(f"cannot read ({exc.strerror or exc})", path=path) from None
 
 
 def _as_numeric(arr: np.ndarray, path: Path, what: str) -> np.ndarray:
@@ -205,7 +213,7 @@ def _read_exr(path: Path, scale: float) -> np.ndarray:
     """The depth channel of the first part, any compression, scanline or tiled (the OpenEXR library)."""
     import OpenEXR
 
-    _read_bytes(path)  # a missing or unreadable file gets the same message as the other formats
+    _open(path).close()  # a missing or unreadable file gets the same message as the other formats
     try:
         with c_output_silenced(), OpenEXR.File(str(path), separate_channels=True) as exr:
             channels = exr.parts[0].channels
