@@ -239,9 +239,10 @@ def render_cmd(
     _setup_logging(quiet or as_json)
     with _boundary("nothing was written"):
         from .export import check_exports, check_output_root, write_shot
-        from .pipeline import compose
+        from .pipeline import compose, prefetch, render_frames
 
         cfg, photo = build_config(shot, photo)
+        prefetch(cfg)
         check_output_root(out_dir)
         check_exports(cfg.export)
 
@@ -253,11 +254,12 @@ def render_cmd(
             err.print(f"[bold]bouncecomp[/] {photo}")
         folders = []
         for k, vcfg in enumerate(variant_configs(cfg, shot["variants"]), start=1):
-            result = compose(photo, vcfg, on_stage=on_stage)
+            result = compose(photo, vcfg, on_stage=on_stage, render=False)
             for note in result.notes:
                 logging.getLogger("bouncecomp").info(note)
             name = f"{result.stem}_v{k}" if shot["variants"] > 1 else None
-            folders.append(write_shot(result, out_dir, name=name))
+            # Each frame is written while the next one renders.
+            folders.append(write_shot(result, out_dir, name=name, frames=render_frames(result, on_stage=on_stage)))
         folder = folders[0]
     summary = {
         "photo": str(photo), "output": str(folder), "outputs": [str(f) for f in folders], "frames": len(result.frames), "fps": cfg.export.fps,

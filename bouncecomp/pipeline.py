@@ -8,10 +8,11 @@ asked); writing is export's job.
 from __future__ import annotations
 
 import logging
+import threading
 import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Callable, Optional
+from typing import Callable, Iterator, Optional
 
 import numpy as np
 
@@ -95,6 +96,32 @@ class Shot:
 
         shadow = self.shadow[i] if i < len(self.shadow) else ShadowCrop.empty()
         return composite_frame(self.photo.rgb, self.ball[i], shadow)
+
+
+def prefetch(cfg: ShotConfig) -> threading.Thread:
+    """Start importing, on a background thread, the heavy libraries this shot will need, in the order
+    it needs them: torch with the depth network (the learned backend, re-simulation), then pyrender
+    (the render). Returns the started thread.
+
+    A cold shot spends about as long importing as computing; much of its early work (decoding the
+    photo, the line detector, the network's forward pass, ffmpeg) runs outside the GIL, so the
+    imports go on beside it. The stages import as they always did; Python's import lock makes them
+    wait for a module the thread is still loading. A failure here is dropped: the stage that needs
+    the library then meets it again and reports it as it would have.
+    """
+    def imports() -> None:
+        try:
+            if cfg.resim != "off" or resolve_name(cfg.depth.backend) == "learned":
+                from .depth import net  # noqa: F401 - torch
+            from .render.context import import_pyrender
+
+            import_pyrender(cfg.render.platform)
+        except Exception:  # noqa: BLE001 - reported by the stage that needs it (see above)
+            pass
+
+    thread = threading.Thread(target=imports, name="bouncecomp-prefetch", daemon=True)
+    thread.start()
+    return thread
 
 
 def _check_throw_fits(cfg: ShotConfig, photo: Photo) -> None:
@@ -363,12 +390,50 @@ def throw_into(scene: Scene, config: ShotConfig, *, world: Optional[World] = Non
 
 def render_shot(shot: Shot, *, on_stage: Optional[StageCallback] = None) -> Shot:
     """The render stage: fill the shot's ball and shadow layers (from one thread only: see render/context.py)."""
-    t0 = time.perf_counter()
-    _render_layers(shot, shot.trajectory)
-    shot.timings["render"] = time.perf_counter() - t0
-    if on_stage:
-        on_stage("render", shot.timings["render"])
+    for _ in render_frames(shot, on_stage=on_stage):
+        pass
     return shot
+
+
+def render_frames(shot: Shot, *, on_stage: Optional[StageCallback] = None) -> Iterator[int]:
+    """The render stage a frame at a time: yields each frame's index once its ball and shadow layers
+    are in ``shot.ball`` and ``shot.shadow``, so a writer can store frame i while frame i + 1 renders
+    (``export.write_shot(frames=...)``). ``shot.timings["render"]`` counts the time spent rendering,
+    not the time the consumer spends between frames.
+
+    One light rig per shot, one render per output frame. With motion blur each frame's sub-frame
+    states are interpolated from the physics-rate trajectory (never across a contact), not from the
+    output-rate frames.
+    """
+    from .render.ball import render_frame
+    from .render.lighting import estimate_rig
+    from .render.motion import shutter_times, states_at
+
+    t0 = time.perf_counter()
+    cfg, frames, geo, final = shot.config, shot.frames, shot.geometry, shot.trajectory
+    rs = cfg.render
+    g = np.asarray(geo.gravity, dtype=np.float64)
+    up = -g / np.linalg.norm(g) if np.linalg.norm(g) > 0 else None
+    shot.lighting = estimate_rig(shot.photo.rgb, shot.intrinsics, light=rs.light, up=up)
+    if rs.motion_blur > 1:
+        positions, orientations = states_at(final, shutter_times(frames.t, rs.motion_blur, rs.shutter,
+                                                                 cfg.export.fps))
+    else:
+        positions, orientations = frames.position[:, None], frames.orientation[:, None]
+    scene = _scene_depth(shot)
+    mesh = (geo.vertices, geo.faces)
+    spent = time.perf_counter() - t0
+    for i in range(len(frames)):
+        t0 = time.perf_counter()
+        ball, shadow = render_frame(shot.intrinsics, positions[i], orientations[i], cfg.ball, mesh, rs,
+                                    lights=shot.lighting, scene_depth=scene)
+        shot.ball.append(ball)
+        shot.shadow.append(shadow)
+        spent += time.perf_counter() - t0
+        yield i
+    shot.timings["render"] = spent
+    if on_stage:
+        on_stage("render", spent)
 
 
 def compose(photo: str | Path | Photo, config: Optional[ShotConfig] = None, *,
@@ -382,36 +447,6 @@ def compose(photo: str | Path | Photo, config: Optional[ShotConfig] = None, *,
     cfg = (config or ShotConfig()).validate()
     shot = throw_into(estimate_scene(photo, cfg, on_stage=on_stage), cfg, on_stage=on_stage)
     return render_shot(shot, on_stage=on_stage) if render else shot
-
-
-def _render_layers(shot: Shot, final: Trajectory) -> None:
-    """Fill ``shot.lighting``, ``shot.ball`` and ``shot.shadow``: one rig per shot, one render per output frame.
-
-    With motion blur each frame's sub-frame states are interpolated from the
-    physics-rate trajectory ``final`` (never across a contact), not from the
-    output-rate frames.
-    """
-    from .render.ball import render_frame
-    from .render.lighting import estimate_rig
-    from .render.motion import shutter_times, states_at
-
-    cfg, frames, geo = shot.config, shot.frames, shot.geometry
-    rs = cfg.render
-    g = np.asarray(geo.gravity, dtype=np.float64)
-    up = -g / np.linalg.norm(g) if np.linalg.norm(g) > 0 else None
-    shot.lighting = estimate_rig(shot.photo.rgb, shot.intrinsics, light=rs.light, up=up)
-    if rs.motion_blur > 1:
-        positions, orientations = states_at(final, shutter_times(frames.t, rs.motion_blur, rs.shutter,
-                                                                 cfg.export.fps))
-    else:
-        positions, orientations = frames.position[:, None], frames.orientation[:, None]
-    scene = _scene_depth(shot)
-    mesh = (geo.vertices, geo.faces)
-    for i in range(len(frames)):
-        ball, shadow = render_frame(shot.intrinsics, positions[i], orientations[i], cfg.ball, mesh, rs,
-                                    lights=shot.lighting, scene_depth=scene)
-        shot.ball.append(ball)
-        shot.shadow.append(shadow)
 
 
 def _scene_depth(shot: Shot):

@@ -449,6 +449,75 @@ def test_a_failure_midway_leaves_nothing_and_keeps_the_old_output(base_shot, tmp
     assert len(list((out / STEM / "exr").iterdir())) == N
 
 
+def _tree(folder: Path) -> dict[str, bytes]:
+    return {p.relative_to(folder).as_posix(): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+def test_the_files_are_the_same_bytes_whatever_the_writer_threads(base_shot, tmp_path, monkeypatch):
+    shot = _with(base_shot, exr=True, bit_depth=16)
+    trees = {}
+    for threads in (1, 2, 4):
+        monkeypatch.setattr(export, "write_threads", lambda threads=threads: threads)
+        trees[threads] = _tree(write_shot(shot, tmp_path / str(threads)))
+    assert len(trees[1]) == 3 * N + N + 5  # three PNG sequences, EXR; mp4, gif, strobe, json, toml
+    assert trees[2] == trees[1] and trees[4] == trees[1]
+
+
+def test_rendering_while_writing_gives_the_files_of_rendering_first(tmp_path):
+    from bouncecomp.pipeline import render_frames, render_shot
+
+    photo = room_photo(tmp_path / f"{STEM}.png")
+    cfg = ShotConfig(ball=load_ball("tennis"), physics=PhysicsSettings(duration=0.5),
+                     depth=DepthSettings(backend="prior"), export=ExportSettings(fps=12),
+                     throw=Throw(start_uv=(40, 40), start_depth=2.0, direction=(1.0, -0.5, 0.0), speed=2.0))
+    first = render_shot(compose(photo, cfg, render=False))
+    streamed = compose(photo, cfg, render=False)
+    made = []
+
+    def frames():
+        for i in render_frames(streamed):
+            made.append(i)
+            yield i
+
+    a = _tree(write_shot(first, tmp_path / "first"))
+    b = _tree(write_shot(streamed, tmp_path / "streamed", frames=frames()))
+    assert made == list(range(len(streamed.frames))) and len(streamed.ball) == len(first.ball) == 6
+    assert b == a
+    assert "render" in streamed.timings
+
+
+def test_file_writers_run_beside_the_caller_and_raise_the_first_failure():
+    import threading
+
+    started, release = threading.Event(), threading.Event()
+    order = []
+
+    def slow(name):
+        started.set()
+        assert release.wait(10)
+        order.append(name)
+
+    files = export.FileWriters(2)
+    files.submit(slow, "a")  # returns at once: the write waits on the caller
+    assert started.wait(10)
+    release.set()
+    files.wait()
+    assert order == ["a"]
+
+    def failing(name):
+        raise OSError(f"no space for {name}")
+
+    files.submit(failing, "b")
+    with pytest.raises(OSError, match="no space for b"):
+        files.wait()
+    files.close()
+
+    inline = export.FileWriters(1)  # one thread: written before submit returns
+    inline.submit(order.append, "c")
+    assert order == ["a", "c"]
+    inline.close()
+
+
 def test_an_ffmpeg_failure_is_a_shot_error_and_writes_nothing(base_shot, tmp_path, monkeypatch):
     # An encoder option ffmpeg refuses: the pipe must report ffmpeg's own message.
     monkeypatch.setattr(export, "_BT709", "scale=out_color_matrix=nonsense")

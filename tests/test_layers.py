@@ -83,3 +83,68 @@ def test_every_package_is_in_the_install_list():
     listed = set(tomllib.loads((root / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"])
     found = {".".join(p.parent.relative_to(root).parts) for p in (root / "bouncecomp").rglob("__init__.py")}
     assert found <= listed, sorted(found - listed)
+
+
+@pytest.mark.skipif(not (weights_available() and models_available()), reason="the shipped networks are not here")
+def test_the_cli_shot_loads_nothing_above_the_stages_and_no_optional_backend(tmp_path):
+    """`bouncecomp PHOTO` with the shipped defaults (learned depth, --resim full): after the shot, nothing of
+    synth/, evaluate/ or the trainers is loaded, nor Ray or transformers."""
+    import cv2
+
+    from bouncecomp.evaluate.boxrooms import render_box_room
+
+    cv2.imwrite(str(tmp_path / "room.png"), render_box_room(3, width=320, height=240).rgb[..., ::-1])
+    probe = f"""
+import atexit, json, sys
+atexit.register(lambda: print(json.dumps(sorted(sys.modules))))
+sys.argv = ["bouncecomp", {str(tmp_path / 'room.png')!r}, "--out", {str(tmp_path / 'out')!r}, "-q",
+            "--duration", "0.5"]
+from bouncecomp.cli import main
+main()
+"""
+    run = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stderr
+    loaded = json.loads(run.stdout.strip().splitlines()[-1])
+    assert (tmp_path / "out" / "room" / "trajectory.json").is_file()
+    assert {"torch", "pyrender", "bouncecomp.resim.resimulate"} <= set(loaded)
+    unwanted = ("bouncecomp.synth", "bouncecomp.evaluate", "bouncecomp.training", "ray", "transformers")
+    assert not [m for m in loaded if m.startswith(unwanted)], loaded
+
+
+def test_prefetch_imports_what_the_shot_will_need_and_only_that():
+    """The learned depth and re-simulation need torch; a prior-depth shot without re-simulation does not."""
+    code = """
+import sys
+from bouncecomp.config import DepthSettings, ShotConfig
+from bouncecomp.pipeline import prefetch
+prefetch(ShotConfig(depth=DepthSettings(backend={backend!r}), resim={resim!r})).join()
+print("torch" in sys.modules, "pyrender" in sys.modules)
+"""
+    for backend, resim, want in (("prior", "off", "False True"), ("prior", "full", "True True")):
+        out = subprocess.run([sys.executable, "-c", code.format(backend=backend, resim=resim)], capture_output=True,
+                             text=True, timeout=300, check=True)
+        assert out.stdout.split("\n")[-2] == want, (backend, resim, out.stdout)
+
+
+def test_one_thread_at_a_time_chooses_the_gl_platform_and_imports_pyrender(monkeypatch):
+    import threading
+    import time
+
+    from bouncecomp.render import context
+
+    inside, most = [0], [0]
+
+    def slow_import(setting):
+        inside[0] += 1
+        most[0] = max(most[0], inside[0])
+        time.sleep(0.05)
+        inside[0] -= 1
+        return "pyrender"
+
+    monkeypatch.setattr(context, "_import_pyrender", slow_import)
+    threads = [threading.Thread(target=context.import_pyrender) for _ in range(4)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert most[0] == 1

@@ -48,7 +48,10 @@ import shutil
 import subprocess
 import tempfile
 import time
+from collections import deque
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
+from typing import Iterable, Optional
 
 import numpy as np
 
@@ -436,21 +439,67 @@ def _depth_preview(z: np.ndarray) -> np.ndarray:
 # ---------------------------------------------------------------------------
 # The shot
 # ---------------------------------------------------------------------------
+def write_threads() -> int:
+    """Threads that encode a shot's image files: the cores this process may run on, at most 4
+    (a batch worker pinned to one core writes on its own thread)."""
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except AttributeError:  # not Linux
+        cores = os.cpu_count() or 1
+    return max(1, min(4, cores))
+
+
+class FileWriters:
+    """Encode and write files on a few threads while the caller makes the next frame.
+
+    OpenCV and OpenEXR release the GIL while they compress, so on two cores the
+    PNGs of one frame are written while the next is composited and sent to
+    ffmpeg. A file's bytes depend on its own image alone, so they are the same
+    whatever the thread count. At most ``2 * threads`` files wait at a time,
+    which bounds memory on long 4K shots. The first failure is raised by
+    ``submit`` or ``wait``; ``close`` drops what has not started.
+    """
+
+    def __init__(self, threads: int):
+        self._pool = ThreadPoolExecutor(threads, thread_name_prefix="bouncecomp-write") if threads > 1 else None
+        self._pending: deque = deque()
+        self._limit = 2 * threads
+
+    def submit(self, write, *args) -> None:
+        if self._pool is None:
+            write(*args)
+            return
+        self._pending.append(self._pool.submit(write, *args))
+        while len(self._pending) > self._limit:
+            self._pending.popleft().result()
+
+    def wait(self) -> None:
+        while self._pending:
+            self._pending.popleft().result()
+
+    def close(self) -> None:
+        for future in self._pending:
+            future.cancel()
+        self._pending.clear()
+        if self._pool is not None:
+            self._pool.shutdown(wait=True)
+
+
 def _sequence(pass_name: str, pattern: str, first: int, count: int, **info) -> dict:
     return {"pass": pass_name, "pattern": pattern, "first_frame": first, "last_frame": first + count - 1,
             "frame_count": count, **info}
 
 
-def _write_frames(shot, tmp: Path, stem: str) -> list[dict]:
-    """Stream every frame to every per-frame output; return their "outputs" entries."""
+def _write_frames(shot, tmp: Path, stem: str, frames: Iterable[int]) -> list[dict]:
+    """Stream every frame to every per-frame output as ``frames`` yields its index (the frame's layers
+    are then in ``shot.ball`` and ``shot.shadow``); return the outputs' "outputs" entries."""
     ex = shot.config.export
     K = shot.intrinsics
     W, H = K.width, K.height
-    n = len(shot.ball)
+    n = len(shot.frames)
     start, bits = ex.start_frame, ex.bit_depth
     if not n or not (ex.frames or ex.video or ex.exr or ex.prores or ex.gif):
         return []
-    shadows = shot.shadow or []
     outputs: list[dict] = []
     srgb = {"colour": "sRGB", "alpha": "straight"}
     matte = {"channels": "Y", "colour": "sRGB-encoded transmission matte, 1 = no shadow: multiply over the plate"}
@@ -477,6 +526,7 @@ def _write_frames(shot, tmp: Path, stem: str) -> list[dict]:
             shadow="linear transmission, 1 = no shadow"))
 
     pipes: list = []
+    files = FileWriters(write_threads())
     try:
         video = ball_mov = shadow_mov = gif = None
         if ex.video:
@@ -499,13 +549,13 @@ def _write_frames(shot, tmp: Path, stem: str) -> list[dict]:
             gif = PreviewGif(tmp / f"{stem}_preview.gif", W, H, ex.fps)
             pipes.append(gif)
 
-        for i in range(n):
+        for i in frames:
             number = start + i
-            ball, shadow = shot.ball[i], (shadows[i] if i < len(shadows) else None)
+            ball, shadow = shot.ball[i], (shot.shadow[i] if i < len(shot.shadow) else None)
             if ex.frames or video or gif:
                 comp = shot.comp_frame(i)  # composited once, for the sequence, the video and the GIF
                 if ex.frames:
-                    _write_png(tmp / "comp" / frame_name(stem, "", number), comp)
+                    files.submit(_write_png, tmp / "comp" / frame_name(stem, "", number), comp)
                 if video:
                     video.send(comp)
                 if gif:
@@ -517,14 +567,16 @@ def _write_frames(shot, tmp: Path, stem: str) -> list[dict]:
                 png = ball_srgb(ball, W, H, bits) if ex.frames else None
                 mat = shadow_matte(shadow, W, H, bits) if ex.frames else None
                 if ex.frames:
-                    _write_png(tmp / "ball" / frame_name(stem, "_ball", number), png)
-                    _write_png(tmp / "shadow" / frame_name(stem, "_shadow", number), mat)
+                    files.submit(_write_png, tmp / "ball" / frame_name(stem, "_ball", number), png)
+                    files.submit(_write_png, tmp / "shadow" / frame_name(stem, "_shadow", number), mat)
                 if ball_mov:
                     share = ex.frames and bits == 16
                     ball_mov.send(png if share else ball_srgb(ball, W, H, 16))
                     shadow_mov.send(mat if share else shadow_matte(shadow, W, H, 16))
             if ex.exr:
-                write_exr(tmp / "exr" / frame_name(stem, "", number, "exr"), exr_channels(ball, shadow, W, H))
+                files.submit(write_exr, tmp / "exr" / frame_name(stem, "", number, "exr"),
+                             exr_channels(ball, shadow, W, H))
+        files.wait()
         while pipes:
             pipes[0].close()  # finishes the file; raises if ffmpeg failed
             pipes.pop(0)
@@ -532,6 +584,8 @@ def _write_frames(shot, tmp: Path, stem: str) -> list[dict]:
         for p in pipes:
             p.abort()
         raise
+    finally:
+        files.close()
     if gif:
         outputs.append({"pass": "preview", "path": f"{stem}_preview.gif", "format": "gif",
                         "size": list(gif.size), "fps": round(gif.fps, 3), "frame_step": gif.step})
@@ -591,11 +645,15 @@ def check_output_root(out_root: str | Path) -> None:
         raise InputError(f"cannot write under {probe}", path=root)
 
 
-def write_shot(shot, out_root: str | Path, *, name: str | None = None) -> Path:
+def write_shot(shot, out_root: str | Path, *, name: str | None = None,
+               frames: Optional[Iterable[int]] = None) -> Path:
     """Write every output of ``shot`` under ``out_root/<stem>/`` atomically; return that folder.
 
     What is written follows ``shot.config.export`` (see the module docstring for
-    the layout); trajectory.json lists it under "outputs".
+    the layout); trajectory.json lists it under "outputs". ``frames``: the shot's
+    frames still to render, as ``pipeline.render_frames(shot)`` yields them, so
+    that each frame is written while the next renders; by default the shot is
+    already rendered.
     """
     from ..geometry import write_ply
 
@@ -612,7 +670,10 @@ def write_shot(shot, out_root: str | Path, *, name: str | None = None) -> Path:
         start = cfg.export.start_frame
         K = shot.intrinsics
         check_exports(cfg.export)  # fail before any frame is made, with the install hint
-        outputs = _write_frames(shot, tmp, stem)
+        frames = iter(range(len(shot.ball)) if frames is None else frames)
+        outputs = _write_frames(shot, tmp, stem, frames)
+        for _ in frames:  # a shot without per-frame outputs is still rendered, for its strobe
+            pass
         if cfg.export.strobe and shot.ball:
             shown = write_strobe(shot, tmp / f"{stem}_strobe.png")
             outputs.append({"pass": "strobe", "path": f"{stem}_strobe.png", "format": "png", "colour": "sRGB",
