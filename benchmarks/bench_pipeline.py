@@ -1,147 +1,177 @@
-"""Per-stage wall times of one shot at two photo sizes of the same scene, and what rendering costs at each.
+"""How long a shot takes, as a user meets it: cold CLI, warm in one process, the next throw, --preview, 4K.
 
-    .venv/bin/python benchmarks/bench_pipeline.py [--photo PATH --depth PATH] [--repeat 3]
-        [--sizes 1920x1080,640x480] [--ball tennis] [--motion-blur 1] [--duration 1.5] [--fps 30]
+    .venv/bin/python benchmarks/bench_pipeline.py [--repeat 3] [--only cold,warm,...] [--photo PATH]
 
-The example living room (1280x720 with its true depth) is brought to each size:
-scaled for 16:9 sizes, centre-cropped to the size's aspect ratio first for the
-others (with the field of view of the crop, so the scene is the same room seen
-through a narrower frame). Each size runs ``compose`` (1.5 s at 30 fps by
-default) ``--repeat`` times after a warm-up run, which pays for imports, the GL
-context, shaders and the ball's texture and is reported separately. Then the
-render stage (light estimate, ball, shadow: everything ``compose`` times as
-"render") per frame, at each size, their ratio, and the ratio to Blender
-Cycles' ~20 s a frame on the CPU (16 samples, 1280x720, a sphere over a
-shadow-catcher plane, on this kind of 2-core machine). ``write_shot`` is timed
-too (export, all default passes). A benchmark, not a test.
+Rows (the shipped defaults: learned depth, ``--resim full``, tennis, 1.5 s at
+30 fps, the default throw, on ``examples/livingroom.png``, 1280x720):
+
+- ``import``: ``python -c "import bouncecomp.cli"``, what every command pays first;
+- ``cold``: ``bouncecomp PHOTO`` in a fresh process, as a user runs it, with an
+  empty scene cache; its peak RSS, and the per-stage split from ``--json``;
+- ``warm``: the same shot again in one process after a first one (as a batch
+  worker or ``place`` runs them): compose, then write while rendering;
+- ``second``: a second throw (another ``--speed``) on the same photo, fresh
+  process, the scene cache filled by a first shot;
+- ``preview``: ``--preview`` in a fresh process, empty cache;
+- ``4k``: a 3840x2160 copy of the photo, 3 s at 30 fps, fresh process: wall and
+  peak RSS;
+- ``sizes``: the same throw on copies 1920 and 640 wide (cold CLI), and the ratio.
+
+Every run is a child process that imports this checkout (PYTHONPATH), so the
+script can time an older checkout too. Absolute times on a shared 2-core
+machine are noisy: each row is the median of ``--repeat`` runs (the 4K row of
+``--repeat-4k``). Rows whose option this checkout lacks print "n/a".
+A benchmark, not a test.
 """
 from __future__ import annotations
 
 import argparse
-import math
+import json
+import os
 import statistics
+import subprocess
 import sys
 import tempfile
 import time
-from dataclasses import replace
 from pathlib import Path
 
-import numpy as np
-
 REPO = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(REPO))
-
-CYCLES_S_PER_FRAME = 20.0
-"""Blender Cycles, CPU, 16 samples, 1280x720, sphere over a shadow catcher, 2 cores (issue 3)."""
+ROWS = ("import", "cold", "warm", "second", "preview", "4k", "sizes")
 
 
-def _parse_sizes(text: str) -> list[tuple[int, int]]:
-    out = []
-    for item in text.split(","):
-        w, h = item.lower().split("x")
-        out.append((int(w), int(h)))
-    return out
+def _cli() -> list[str]:
+    script = Path(sys.executable).with_name("bouncecomp")
+    return [str(script)] if script.is_file() else [sys.executable, "-m", "bouncecomp"]
 
 
-def _prepare(rgb: np.ndarray, z: np.ndarray, size: tuple[int, int], fov: float, folder: Path):
-    """Photo PNG and depth .npy (metres) of ``size`` from the source pair; the horizontal fov of the result."""
+def _env(cache: Path) -> dict:
+    return {**os.environ, "PYTHONPATH": str(REPO), "BOUNCECOMP_CACHE": str(cache)}
+
+
+def run(args: list[str], cache: Path) -> tuple[float, float, str]:
+    """Wall seconds, peak RSS (MiB) and stdout of one child process; exits if it fails."""
+    import threading
+
+    t0 = time.perf_counter()
+    p = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=_env(cache), cwd=REPO)
+    streams = {}
+    readers = [threading.Thread(target=lambda k=k, f=f: streams.__setitem__(k, f.read()))
+               for k, f in (("out", p.stdout), ("err", p.stderr))]
+    for r in readers:
+        r.start()
+    _, status, usage = os.wait4(p.pid, 0)  # this child's own rusage: its peak RSS
+    wall = time.perf_counter() - t0
+    for r in readers:
+        r.join()
+    p.returncode = os.waitstatus_to_exitcode(status)
+    if p.returncode:
+        raise SystemExit(f"failed ({p.returncode}): {' '.join(args)}\n{streams['err'].decode(errors='replace')[-2000:]}")
+    return wall, usage.ru_maxrss / 1024.0, streams["out"].decode()
+
+
+def shot(photo: Path, out: Path, cache: Path, *extra: str) -> tuple[float, float, dict]:
+    wall, rss, stdout = run([*_cli(), str(photo), "--ball", "tennis", "--out", str(out), "--json", *extra], cache)
+    return wall, rss, json.loads(stdout)
+
+
+def has_option(name: str) -> bool:
+    help_text = subprocess.run([*_cli(), "render", "--help"], capture_output=True, text=True, env=_env(Path("/nonexistent")),
+                               cwd=REPO).stdout
+    return name in help_text
+
+
+def resized(photo: Path, width: int, folder: Path) -> Path:
     import cv2
 
-    W, H = size
-    h0, w0 = rgb.shape[:2]
-    if abs(W / H - w0 / h0) > 1e-3:  # crop to the target's aspect ratio around the centre
-        if W / H < w0 / h0:
-            cw = round(h0 * W / H)
-            x0 = (w0 - cw) // 2
-            rgb, z = rgb[:, x0:x0 + cw], z[:, x0:x0 + cw]
-            fov = math.degrees(2 * math.atan(math.tan(math.radians(fov) / 2) * cw / w0))
-        else:
-            ch = round(w0 * H / W)
-            y0 = (h0 - ch) // 2
-            rgb, z = rgb[y0:y0 + ch], z[y0:y0 + ch]
-    interp = cv2.INTER_AREA if W <= rgb.shape[1] else cv2.INTER_CUBIC
-    rgb = cv2.resize(np.ascontiguousarray(rgb), (W, H), interpolation=interp)
-    photo = folder / f"bench_{W}x{H}.png"
-    depth = folder / f"bench_{W}x{H}_depth.npy"
-    cv2.imwrite(str(photo), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
-    np.save(depth, np.ascontiguousarray(z).astype(np.float32))  # the file backend resizes it to the photo
-    return photo, depth, fov
+    rgb = cv2.imread(str(photo), cv2.IMREAD_COLOR)
+    h = round(rgb.shape[0] * width / rgb.shape[1])
+    interp = cv2.INTER_AREA if width <= rgb.shape[1] else cv2.INTER_CUBIC
+    path = folder / f"{photo.stem}_{width}.png"
+    cv2.imwrite(str(path), cv2.resize(rgb, (width, h), interpolation=interp))
+    return path
+
+
+def med(xs) -> float:
+    return statistics.median(xs)
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--photo", type=Path, default=REPO / "examples" / "livingroom.png")
-    ap.add_argument("--depth", type=Path, default=REPO / "examples" / "livingroom_depth.png",
-                    help="its depth (16-bit PNG in millimetres, or .npy metres)")
-    ap.add_argument("--fov", type=float, default=60.0, help="horizontal field of view of --photo, degrees")
-    ap.add_argument("--sizes", default="1920x1080,640x480")
     ap.add_argument("--repeat", type=int, default=3)
-    ap.add_argument("--ball", default="tennis")
-    ap.add_argument("--motion-blur", type=int, default=1)
-    ap.add_argument("--duration", type=float, default=1.5)
-    ap.add_argument("--fps", type=float, default=30.0)
+    ap.add_argument("--repeat-4k", type=int, default=1)
+    ap.add_argument("--only", default=",".join(ROWS), help=f"comma-separated rows of: {', '.join(ROWS)}")
     args = ap.parse_args()
+    rows = args.only.split(",")
+    n = args.repeat
+    tmp = Path(tempfile.mkdtemp(prefix="bench_pipeline_"))
+    fresh = iter(tmp / f"cache{k}" for k in range(10_000))  # an empty scene cache per cold run
+    print(f"bench_pipeline: {args.photo.name}, tennis, defaults; median of {n} runs; {os.cpu_count()} cores; "
+          f"{time.strftime('%Y-%m-%d %H:%M')}")
 
-    import cv2
-    from bouncecomp import ShotConfig, compose, write_shot
-    from bouncecomp.config import CameraSettings, DepthSettings, ExportSettings, PhysicsSettings, load_ball
-    from bouncecomp.image import load_photo
-    from bouncecomp.render import context
+    if "import" in rows:
+        ts = [run([sys.executable, "-c", "import bouncecomp.cli"], next(fresh))[0] for _ in range(n)]
+        print(f"import bouncecomp.cli        {med(ts):6.2f} s")
 
-    rgb = load_photo(args.photo).rgb
-    if args.depth.suffix == ".npy":
-        z = np.load(args.depth).astype(np.float32)
-    else:
-        z = cv2.imread(str(args.depth), cv2.IMREAD_UNCHANGED).astype(np.float32) / 1000.0
-    results = {}
-    with tempfile.TemporaryDirectory() as tmp:
-        for size in _parse_sizes(args.sizes):
-            photo, depth, fov = _prepare(rgb, z, size, args.fov, Path(tmp))
-            cfg = ShotConfig(ball=load_ball(args.ball), camera=CameraSettings(fov=fov),
-                             depth=DepthSettings(backend="file", path=str(depth)),
-                             physics=PhysicsSettings(duration=args.duration), export=ExportSettings(fps=args.fps))
-            cfg = replace(cfg, render=replace(cfg.render, motion_blur=args.motion_blur))
-            runs = []
-            for _ in range(args.repeat + 1):
-                t0 = time.perf_counter()
-                shot = compose(photo, cfg)
-                t1 = time.perf_counter()
-                write_shot(shot, Path(tmp) / "out")
-                t2 = time.perf_counter()
-                runs.append(dict(shot.timings, export=t2 - t1, total=t2 - t0))
-            track = shot.track()
-            seen = track["in_view"]
-            results[size] = {"first": runs[0], "rest": runs[1:], "frames": len(shot.frames),
-                             "radius_px": float(np.median(track["radius_px"][seen])) if seen.any() else 0.0,
-                             "ball_px": float(np.median([b.rgba.shape[0] * b.rgba.shape[1] for b in shot.ball])),
-                             "shadow_px": float(np.median([s.matte.size for s in shot.shadow])),
-                             "triangles": len(shot.geometry.faces)}
+    if "cold" in rows:
+        runs = [shot(args.photo, tmp / "cold", next(fresh)) for _ in range(n)]
+        print(f"cold CLI 1280x720            {med(r[0] for r in runs):6.2f} s   peak RSS "
+              f"{med(r[1] for r in runs):5.0f} MiB   ({runs[0][2]['frames']} frames)")
+        stages = runs[0][2]["timings_s"]
+        print("  stages (s): " + ", ".join(f"{k} {med(r[2]['timings_s'][k] for r in runs):.2f}" for k in stages)
+              + f"; outside the stages {med(r[0] - sum(r[2]['timings_s'].values()) for r in runs):.2f}"
+              " (interpreter, imports, writing)")
 
-    print(f"bench_pipeline: {args.ball} ball, {args.duration:g} s at {args.fps:g} fps, motion blur {args.motion_blur}, "
-          f"GL {context.active_platform()}; median of {args.repeat} runs after a warm-up")
-    sizes = list(results)
-    head = "".join(f"{f'{w}x{h} ms':>16}{'first run':>11}" for w, h in sizes)
-    print(f"{'stage':<10}{head}")
-    for k in results[sizes[0]]["first"]:
-        row = "".join(f"{statistics.median(x[k] for x in results[s]['rest']) * 1000:>16.1f}"
-                      f"{results[s]['first'][k] * 1000:>11.1f}" for s in sizes)
-        print(f"{k:<10}{row}")
-    per_frame = {}
-    for s in sizes:
-        r = results[s]
-        per_frame[s] = statistics.median(x["render"] for x in r["rest"]) / r["frames"]
-        print(f"render {s[0]}x{s[1]}: {per_frame[s] * 1000:.1f} ms a frame ({r['frames']} frames; ball ~"
-              f"{r['radius_px']:.0f} px radius, median windows: ball {r['ball_px']:.0f} px, shadow "
-              f"{r['shadow_px']:.0f} px; {r['triangles']} triangles)")
-    if len(sizes) >= 2:
-        a, b = sizes[0], sizes[1]
-        print(f"render time ratio {a[0]}x{a[1]} / {b[0]}x{b[1]}: {per_frame[a] / per_frame[b]:.2f} "
-              f"(pixel ratio {a[0] * a[1] / (b[0] * b[1]):.2f})")
-    for s in sizes:
-        print(f"vs Cycles CPU (~{CYCLES_S_PER_FRAME:g} s a frame at 1280x720): "
-              f"{CYCLES_S_PER_FRAME / per_frame[s]:.0f}x faster at {s[0]}x{s[1]}")
+    if "warm" in rows:
+        # The CLI's own command, called in one process again and again (no scene cache: a batch
+        # worker's photos differ).
+        no_cache = ["--no-cache"] if has_option("--no-cache") else []
+        code = f"""
+import json, time
+from bouncecomp.cli import app
+times = []
+for k in range({n + 1}):
+    t0 = time.perf_counter()
+    app([{str(args.photo)!r}, "--ball", "tennis", "--out", {str(tmp / 'warm')!r}, "-q", *{no_cache!r}],
+        standalone_mode=False)
+    times.append(time.perf_counter() - t0)
+print(json.dumps(times))
+"""
+        times = json.loads(run([sys.executable, "-c", code], next(fresh))[2].strip().splitlines()[-1])
+        print(f"warm in-process (2nd shot on) {med(times[1:]):6.2f} s   (first in that process {times[0]:.2f} s)")
+
+    if "second" in rows:
+        if not has_option("--no-cache"):
+            print("second throw, cached scene   n/a (no scene cache)")
+        else:
+            cache = next(fresh)
+            shot(args.photo, tmp / "second", cache)
+            runs = [shot(args.photo, tmp / "second", cache, "--speed", f"{1.0 + 0.3 * k:.1f}") for k in range(n)]
+            print(f"second throw, cached scene   {med(r[0] for r in runs):6.2f} s   stages (s): "
+                  + ", ".join(f"{k} {v:.2f}" for k, v in runs[0][2]['timings_s'].items()))
+
+    if "preview" in rows:
+        if not has_option("--preview"):
+            print("--preview                    n/a (no --preview)")
+        else:
+            runs = [shot(args.photo, tmp / "preview", next(fresh), "--preview") for _ in range(n)]
+            print(f"--preview cold               {med(r[0] for r in runs):6.2f} s")
+
+    if "4k" in rows:
+        big = resized(args.photo, 3840, tmp)
+        runs = [shot(big, tmp / "4k", next(fresh), "--duration", "3") for _ in range(args.repeat_4k)]
+        print(f"3840x2160, 3 s, cold CLI     {med(r[0] for r in runs):6.2f} s   peak RSS "
+              f"{max(r[1] for r in runs):5.0f} MiB   ({runs[0][2]['frames']} frames)")
+        print("  stages (s): " + ", ".join(f"{k} {v:.2f}" for k, v in runs[0][2]['timings_s'].items()))
+
+    if "sizes" in rows:
+        walls = {}
+        for width in (1920, 640):
+            photo = resized(args.photo, width, tmp)
+            walls[width] = med(shot(photo, tmp / "sizes", next(fresh))[0] for _ in range(n))
+            print(f"{width} wide, cold CLI         {walls[width]:6.2f} s")
+        print(f"  ratio 1920 / 640 wide        {walls[1920] / walls[640]:6.2f}")
 
 
 if __name__ == "__main__":
-    np.set_printoptions(precision=3)
     main()

@@ -100,8 +100,8 @@ class Shot:
 
 def prefetch(cfg: ShotConfig) -> threading.Thread:
     """Start importing, on a background thread, the heavy libraries this shot will need, in the order
-    it needs them: torch with the depth network (the learned backend, re-simulation), then pyrender
-    (the render). Returns the started thread.
+    it needs them: SciPy's optimiser (the calibration), torch with the depth network (the learned
+    backend, re-simulation), then pyrender (the render). Returns the started thread.
 
     A cold shot spends about as long importing as computing; much of its early work (decoding the
     photo, the line detector, the network's forward pass, ffmpeg) runs outside the GIL, so the
@@ -111,6 +111,8 @@ def prefetch(cfg: ShotConfig) -> threading.Thread:
     """
     def imports() -> None:
         try:
+            if cfg.camera.calibrate:
+                import scipy.optimize  # noqa: F401 - the lines' refinement, needed first
             if cfg.resim != "off" or resolve_name(cfg.depth.backend) == "learned":
                 from .depth import net  # noqa: F401 - torch
             from .render.context import import_pyrender
