@@ -152,6 +152,7 @@ def _shot_options(
     video: Annotated[Optional[bool], typer.Option("--video/--no-video", help="Write <stem>.mp4.")] = None,
     frames: Annotated[Optional[bool], typer.Option("--frames/--no-frames", help="Write the PNG sequences.")] = None,
     debug: Annotated[bool, typer.Option(help="Also write scene.ply and a coloured depth preview.")] = False,
+    preview: Annotated[Optional[bool], typer.Option("--preview/--no-preview", help="Only the strobe still and trajectory.json (and shot.toml), rendering only the frames the strobe shows: for placing a throw; --no-preview turns a preview's shot.toml back into the full shot [default: off].")] = None,
 ) -> None:
     """Every option of a shot, defined once: ``render`` and ``batch`` both take them."""
 
@@ -216,13 +217,29 @@ def build_config(opts: dict, photo: Optional[Path]):
         export=update(cfg.export, fps=o["fps"], start_frame=o["start_frame"], video=o["video"],
                       frames=o["frames"], debug=o["debug"] or None, bit_depth=o["bit_depth"], exr=o["exr"],
                       prores=o["prores"], gif=o["gif"], strobe=o["strobe"], strobe_every=o["strobe_every"],
-                      usd=o["usd"], track=o["track"], nuke=o["nuke"]),
+                      usd=o["usd"], track=o["track"], nuke=o["nuke"], preview=o["preview"]),
     )
     cfg = update(cfg, resim=o["resim"], seed=o["seed"])
     if o["depth"] is not None and o["depth_backend"] is None:
         cfg = replace(cfg, depth=replace(cfg.depth, backend="file"))
     cfg.validate()
+    _check_preview(o, cfg)
     return cfg, photo
+
+
+PREVIEW_CONFLICTS = ("video", "frames", "gif", "exr", "prores", "usd", "track", "nuke", "debug")
+"""Outputs a preview does not write: asking for one on the same command line as --preview is refused."""
+
+
+def _check_preview(opts: dict, cfg) -> None:
+    """A preview writes the strobe and trajectory.json only. A flag on the same command asking for more
+    is a contradiction, said in one line; the same setting from a shot.toml is kept for the full shot."""
+    if not cfg.export.preview:
+        return
+    asked = [f"--{name}" for name in PREVIEW_CONFLICTS if opts.get(name)]
+    if asked:
+        raise InputError(f"--preview writes only the strobe still and trajectory.json, not {', '.join(asked)}: "
+                         "drop one or the other")
 
 
 @app.command("render", help="Render one photo (also the default: `bouncecomp PHOTO`).\n" + EXAMPLES)
@@ -477,6 +494,8 @@ def study_make_cmd(
         clips = []
         for photo in photos:
             cfg, photo = build_config(shot, photo)
+            if cfg.export.preview:
+                raise InputError("a study is made of the shots' videos: it cannot use --preview")
             pair = []
             for mode in modes:
                 result = compose(photo, replace(cfg, resim=mode))

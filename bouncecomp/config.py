@@ -355,6 +355,9 @@ class ExportSettings:
     """Also write <stem>_track.csv (the ball's pixel track) and <stem>_track.jsx (an After Effects null)."""
     nuke: bool = False
     """Also write <stem>_camera.chan and <stem>_ball.chan for Nuke's Camera and Axis nodes."""
+    preview: bool = False
+    """Write only the strobe still, trajectory.json and shot.toml, rendering only the frames the strobe
+    shows: for placing a throw. The other output settings are kept (for the full shot) but not written."""
 
 
 @dataclass(frozen=True)
@@ -406,6 +409,9 @@ class ShotConfig:
                              f"(z > {self.ball.radius:.3f} m), got z = {t.start_point[2]}")
         if t.direction is not None and not any(t.direction):
             raise InputError("--direction (throw.direction) must not be zero")
+        if self.export.preview and not self.export.strobe:
+            raise InputError("--preview (export.preview) writes the strobe still, so it needs --strobe "
+                             "(export.strobe = true)")
         return self
 
     @classmethod
@@ -476,7 +482,7 @@ _RULES = (
     ("export.bit_depth", "--bit-depth", lambda v: v in (8, 16) and _int(v), "8 or 16"),
     ("export.strobe_every", "--strobe-every", lambda v: _int(v) and v >= 0, "a whole number >= 0"),
     *((f"export.{k}", f"--{k}/--no-{k}", _bool, "true or false")
-      for k in ("video", "frames", "debug", "exr", "prores", "gif", "strobe", "usd", "track", "nuke")),
+      for k in ("video", "frames", "debug", "exr", "prores", "gif", "strobe", "usd", "track", "nuke", "preview")),
     ("geometry.max_triangles", "--max-triangles", lambda v: _int(v) and 100 <= v <= 10 ** 7,
      "a whole number in [100, 10000000]"),
     ("geometry.discontinuity", "geometry.discontinuity", lambda v: _num(v) and v > 0, "a positive number"),

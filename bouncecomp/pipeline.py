@@ -64,6 +64,9 @@ class Shot:
     """Per output frame, the shadow matte over the window it touches (empty crops when shadows are off)."""
     lighting: Optional[LightRig] = None
     """The light rig the ball was shaded and its shadow cast with (from the photo and --light); None if not rendered."""
+    visible: Optional[np.ndarray] = None
+    """(T,) bool, the ball seen in each output frame, for a ``--preview`` (whose ``ball`` and ``shadow``
+    hold only the frames the strobe shows; the others are empty crops); None: ``coverage`` says."""
     resim: dict = field(default_factory=dict)
     """What re-simulation did: mode, corrected depth range, how far the ball was pushed out of the mesh."""
     timings: dict[str, float] = field(default_factory=dict)
@@ -81,6 +84,10 @@ class Shot:
         """Largest alpha of frame ``i``: 0 when the ball is out of view or hidden."""
         a = self.ball[i].rgba[..., 3]
         return float(a.max()) if a.size else 0.0
+
+    def seen(self, i: int) -> bool:
+        """Whether the ball is seen in frame ``i`` (of a rendered shot, a preview's too)."""
+        return bool(self.visible[i]) if self.visible is not None else self.coverage(i) > 0
 
     def ball_layer(self, i: int) -> np.ndarray:
         """(H, W, 4) float32 straight-alpha ball layer of frame ``i`` at full size."""
@@ -407,9 +414,49 @@ def _render_layers(shot: Shot, final: Trajectory) -> None:
         positions, orientations = frames.position[:, None], frames.orientation[:, None]
     scene = _scene_depth(shot)
     mesh = (geo.vertices, geo.faces)
+
+    def render(i: int):
+        return render_frame(shot.intrinsics, positions[i], orientations[i], cfg.ball, mesh, rs,
+                            lights=shot.lighting, scene_depth=scene)
+
+    if cfg.export.preview:
+        if scene is None:  # occlusion by the mesh: the depth image render_frame would make of it, made once
+            from .render.ball import mesh_scene_depth
+
+            scene = mesh_scene_depth(shot.intrinsics, mesh, rs.platform)
+        _render_strobe_frames(shot, positions, scene, render)
+        return
     for i in range(len(frames)):
-        ball, shadow = render_frame(shot.intrinsics, positions[i], orientations[i], cfg.ball, mesh, rs,
-                                    lights=shot.lighting, scene_depth=scene)
+        ball, shadow = render(i)
+        shot.ball.append(ball)
+        shot.shadow.append(shadow)
+
+
+def _render_strobe_frames(shot: Shot, positions: np.ndarray, scene, render) -> None:
+    """``--preview``: render only the frames the strobe shows; every other frame gets empty crops.
+
+    positions: (T, N, 3) the sub-frame centres of each frame; scene: the SceneDepth that hides the
+    ball; render(i) -> (BallCrop, ShadowCrop) of frame i. Which frames the strobe shows follows
+    from which are seen (``strobe_indices``), and that is predicted from the trajectory
+    (``predict_seen``); the few frames it cannot tell are rendered to find out. So the choice,
+    and the strobe, are those of the full shot. Sets ``shot.visible``.
+    """
+    from .render.ball import UNSURE, BallCrop, ShadowCrop, predict_seen
+    from .render.strobe import strobe_indices
+
+    cfg = shot.config
+    seen = predict_seen(shot.intrinsics, positions, cfg.ball.radius, scene, cfg.render.samples)
+    layers = {}
+    for i in np.flatnonzero(seen == UNSURE):
+        layers[int(i)] = render(int(i))
+        a = layers[int(i)][0].rgba[..., 3]
+        seen[i] = a.size > 0 and float(a.max()) > 0  # what Shot.coverage(i) > 0 says of a rendered frame
+    shot.visible = seen > 0
+    for i in strobe_indices(shot.visible, cfg.export.strobe_every):
+        if int(i) not in layers:
+            layers[int(i)] = render(int(i))
+    for i in range(len(seen)):
+        ball, shadow = layers.get(i, (BallCrop.empty(), ShadowCrop.empty()))
         shot.ball.append(ball)
         shot.shadow.append(shadow)
 

@@ -12,7 +12,8 @@ four-digit padding, the VFX convention)::
     <stem>_ball.mov                 --prores: ProRes 4444 with straight alpha, yuva444p10le
     <stem>_shadow.mov               --prores: the matte, ProRes 4444 (no alpha)
     <stem>_preview.gif              <= 480 px, <= 12 fps
-    <stem>_strobe.png               every k-th ball in one still, warm early, cool late
+    <stem>_strobe.png               every k-th ball in one still, warm early, cool late (a --preview
+                                    writes only this, trajectory.json and shot.toml)
     <stem>.usd                      --usd: camera, scene holdout, animated ball (export/usd.py)
     <stem>_track.csv, _track.jsx    --track: the ball's 2D track, an After Effects null (export/track.py)
     <stem>_camera.chan, _ball.chan  --nuke: Nuke Camera and Axis animation (export/nuke.py)
@@ -384,7 +385,7 @@ def trajectory_record(shot, outputs: list[dict] | None = None) -> dict:
             "pixel": None if not np.isfinite(uv).all() else [round(float(v), 3) for v in uv],
             "radius_px": round(float(track["radius_px"][i]), 3),
             "in_view": bool(track["in_view"][i]),
-            "visible": bool(shot.coverage(i) > 0) if shot.ball else bool(track["in_view"][i]),
+            "visible": shot.seen(i) if shot.ball else bool(track["in_view"][i]),
             "contact": bool(fr.contacts[i]),
             "orientation": [round(float(v), 6) for v in fr.orientation[i]],
         })
@@ -544,7 +545,7 @@ def write_strobe(shot, path: Path) -> list[int]:
 
     image, shown = strobe_image(
         shot.photo.rgb, shot.ball, shot.shadow or [], np.linalg.norm(shot.frames.position, axis=1),
-        shot.track()["uv"], every=shot.config.export.strobe_every)
+        shot.track()["uv"], every=shot.config.export.strobe_every, seen=shot.visible)
     _write_png(path, image)
     return [int(i) for i in shown]
 
@@ -571,7 +572,7 @@ def write_handoff(shot, folder: Path, stem: str) -> list[dict]:
 
 def check_exports(settings) -> None:
     """Refuse, before any work, an export (ExportSettings) whose optional library is missing, with its install hint."""
-    if settings.usd:
+    if settings.usd and not settings.preview:  # a preview writes no USD
         from .usd import import_usd
 
         import_usd()
@@ -595,7 +596,8 @@ def write_shot(shot, out_root: str | Path, *, name: str | None = None) -> Path:
     """Write every output of ``shot`` under ``out_root/<stem>/`` atomically; return that folder.
 
     What is written follows ``shot.config.export`` (see the module docstring for
-    the layout); trajectory.json lists it under "outputs".
+    the layout); trajectory.json lists it under "outputs". A preview
+    (``export.preview``) writes only the strobe, trajectory.json and shot.toml.
     """
     from ..geometry import write_ply
 
@@ -611,16 +613,19 @@ def write_shot(shot, out_root: str | Path, *, name: str | None = None) -> Path:
     try:
         start = cfg.export.start_frame
         K = shot.intrinsics
-        check_exports(cfg.export)  # fail before any frame is made, with the install hint
-        outputs = _write_frames(shot, tmp, stem)
+        preview = cfg.export.preview
+        if not preview:
+            check_exports(cfg.export)  # fail before any frame is made, with the install hint
+        outputs = [] if preview else _write_frames(shot, tmp, stem)
         if cfg.export.strobe and shot.ball:
             shown = write_strobe(shot, tmp / f"{stem}_strobe.png")
             outputs.append({"pass": "strobe", "path": f"{stem}_strobe.png", "format": "png", "colour": "sRGB",
                             "frames": [start + i for i in shown]})
-        outputs += write_handoff(shot, tmp, stem)
+        if not preview:
+            outputs += write_handoff(shot, tmp, stem)
         outputs += [{"pass": "trajectory", "path": "trajectory.json", "format": "json"},
                     {"pass": "config", "path": "shot.toml", "format": "toml"}]
-        if cfg.export.debug:
+        if cfg.export.debug and not preview:
             write_ply(tmp / "scene.ply", shot.geometry)
             _write_png(tmp / f"{stem}_depth_preview.png", _depth_preview(shot.depth.z))
             outputs += [{"pass": "debug", "path": "scene.ply", "format": "ply"},

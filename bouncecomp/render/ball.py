@@ -44,12 +44,12 @@ from . import context
 from .composite import Window, decode_srgb8, encode_srgb8
 from . import shadow as shadows
 from .lighting import LightRig, default_rig, direction_pose
-from .scene import SceneDepth
+from .scene import SceneDepth, supersample_positions
 from .sphere import block_mean, quaternion_matrix, sphere_image_bounds, sphere_segments, uv_sphere
 from .textures import ball_texture
 
-__all__ = ["BallCrop", "BallLayer", "ShadowCrop", "composite_frame", "quaternion_matrix", "render_ball",
-           "render_ball_crop", "render_ball_sequence", "render_frame", "sphere_image_bounds"]
+__all__ = ["BallCrop", "BallLayer", "ShadowCrop", "composite_frame", "predict_seen", "quaternion_matrix",
+           "render_ball", "render_ball_crop", "render_ball_sequence", "render_frame", "sphere_image_bounds"]
 
 SceneMesh = tuple[np.ndarray, np.ndarray] | None
 
@@ -193,6 +193,80 @@ def _window(center, radius: float, K: Intrinsics) -> Window | None:
         return None
     return Window(x0, y0, x1 - x0, y1 - y0)
 
+
+
+# ---------------------------------------------------------------------------
+# Visibility without rendering
+# ---------------------------------------------------------------------------
+SEEN, UNSEEN, UNSURE = 1, 0, -1
+"""What :func:`predict_seen` says of a frame: the ball is seen, it is not, or only rendering can tell."""
+_INNER = 0.95
+"""Share of the radius the ball's mesh surely covers: its inscribed polygons (24 longitudes at the
+coarsest) stand at most ~2% inside the sphere."""
+
+
+def _frame_seen(K: Intrinsics, centers: np.ndarray, r: float, scene: SceneDepth | None, s: int) -> int:
+    """SEEN, UNSEEN or UNSURE for one frame's sub-frame centres (N, 3): see :func:`predict_seen`."""
+    unsure = False
+    for c in centers:
+        win = _window(c, r, K)
+        if win is None:
+            continue  # out of view or behind the camera: render_frame draws nothing of it
+        if sphere_image_bounds(c, r, K) is None:
+            return UNSURE  # straddles the camera plane
+        u, v = (np.asarray(a, np.float64) for a in supersample_positions(K, win, s))
+        d = np.stack(np.broadcast_arrays(((u - K.cx) / K.fx)[None, :], ((v - K.cy) / K.fy)[:, None],
+                                         np.ones((len(v), 1))), axis=-1)
+        d /= np.linalg.norm(d, axis=-1, keepdims=True)
+        dist = float(np.linalg.norm(c))
+        angle = np.arccos(np.clip(d @ (c / dist), -1.0, 1.0))
+        # A supersampled pixel spans less than this angle from its centre (a pixel is at most
+        # 1 / f radians), so one this far inside or outside an outline is wholly on that side of it.
+        slack = 1.0 / (s * min(K.fx, K.fy))
+        ri = _INNER * r
+        inside = angle < math.asin(min(1.0, ri / dist)) - slack
+        outside = angle > math.asin(min(1.0, r / dist)) + slack
+        # Bounds of the rendered ball's depth over each supersampled pixel. Nearest: no point of the
+        # ball is nearer than c_z - r. Farthest, where ``inside``: the mesh holds the inner sphere, so
+        # it is met before the inner sphere's front, taken at the pixel's most oblique ray; + 1 mm
+        # for the depth buffer.
+        near = np.full(angle.shape, c[2] - r, np.float32)
+        th = np.minimum(angle + slack, math.asin(min(1.0, ri / dist)))
+        t_in = dist * np.cos(th) - np.sqrt(np.maximum(ri * ri - (dist * np.sin(th)) ** 2, 0.0))
+        far = (t_in * np.minimum(d[..., 2] + slack, 1.0) + 0.001).astype(np.float32)
+        if scene is None:
+            hid_near = hid_far = np.zeros(angle.shape, np.float32)
+        else:
+            hid_far = scene.hidden(K, win, s, far, OCCLUSION_TOLERANCE * far + 0.002)
+            hid_near = scene.hidden(K, win, s, near, OCCLUSION_TOLERANCE * near + 0.002)
+        if np.any(inside & (hid_far <= 0.5)):
+            return SEEN  # a sample the ball surely covers, and the scene surely does not hide
+        if not np.all(outside | (hid_near >= 1.0)):
+            unsure = True  # neither surely missed nor surely hidden somewhere
+    return UNSURE if unsure else UNSEEN
+
+
+def predict_seen(K: Intrinsics, positions, radius: float, scene_depth: SceneDepth | None,
+                 samples: int = 2) -> np.ndarray:
+    """Whether each frame's rendered ball will be seen (coverage > 0), without rendering it.
+
+    K: intrinsics of the photo. positions: (T, N, 3) camera-space metres, the N
+    sub-frame centres of each of T frames (N = 1 without motion blur).
+    radius: metres. scene_depth: what hides the ball (as :func:`render_frame`
+    gets it; None: nothing does). samples: RenderSettings.samples.
+
+    Returns (T,) int8: SEEN, UNSEEN or UNSURE. The answer follows the
+    renderer's own rules (its windows, its supersamples, ``SceneDepth.hidden``
+    with its tolerance) with bounds on the mesh's outline and depth, so SEEN
+    and UNSEEN are never wrong; UNSURE is left for frames that only a render
+    decides (a sliver at the photo's edge, the rim just peeking past an
+    occluder). Costs a few lookups per supersample of the ball's window.
+    """
+    P = np.asarray(positions, np.float64)
+    if P.ndim == 2:
+        P = P[:, None]
+    s = int(samples)
+    return np.array([_frame_seen(K, P[i], float(radius), scene_depth, s) for i in range(len(P))], np.int8)
 
 
 # ---------------------------------------------------------------------------
@@ -356,6 +430,14 @@ def _get_stage(platform: str) -> _Stage:
 # ---------------------------------------------------------------------------
 # Rendering
 # ---------------------------------------------------------------------------
+def mesh_scene_depth(K: Intrinsics, scene_mesh: SceneMesh, platform: str = "auto") -> SceneDepth:
+    """The scene mesh (vertices (n, 3) metres, faces (m, 3)) rendered to a depth image of K's size:
+    what :func:`render_frame` hides the ball by when it is given only the mesh (cached per mesh and K)."""
+    stage = _get_stage(platform)
+    stage.set_occluder(scene_mesh)
+    return stage.mesh_depth(K, platform)
+
+
 def render_frame(K: Intrinsics, positions, orientations, ball: Ball, scene_mesh: SceneMesh = None,
                  settings: RenderSettings = _DEFAULT_SETTINGS, *, lights: LightRig | None = None,
                  scene_depth: SceneDepth | None = None) -> tuple[BallCrop, ShadowCrop]:
@@ -391,9 +473,8 @@ def render_frame(K: Intrinsics, positions, orientations, ball: Ball, scene_mesh:
 
     stage = None
     if scene_depth is None and scene_mesh is not None:
+        scene_depth = mesh_scene_depth(K, scene_mesh, settings.platform)
         stage = _get_stage(settings.platform)
-        stage.set_occluder(scene_mesh)
-        scene_depth = stage.mesh_depth(K, settings.platform)
     light_angle = shadows.light_half_angle(settings.shadow_softness)
     shadow_box = None
     if settings.shadow and scene_depth is not None and finite.any():

@@ -139,7 +139,7 @@ def _draw_path(canvas: np.ndarray, uv: np.ndarray, seen: np.ndarray, first: int,
 
 def strobe_image(plate: np.ndarray, balls: Sequence[BallCrop], shadows: Sequence[ShadowCrop] = (),
                  distance: np.ndarray | None = None, path_uv: np.ndarray | None = None, *, every: int = 0,
-                 target: int = TARGET_COPIES) -> tuple[np.ndarray, np.ndarray]:
+                 target: int = TARGET_COPIES, seen: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """The strobe still of a shot.
 
     plate: (H, W, 3) uint8 sRGB photo. balls: per frame, the rendered ball crop
@@ -149,7 +149,9 @@ def strobe_image(plate: np.ndarray, balls: Sequence[BallCrop], shadows: Sequence
     (None: later copies on top). path_uv: (T, 2) pixel centres of the ball per
     frame; when given, a thin line along the path joins the copies, so the
     order reads even where the copies bunch up (None: no line).
-    every / target: see ``strobe_indices``.
+    every / target: see ``strobe_indices``. seen: (T,) bool, the ball seen in
+    each frame, when known without every frame's crop (a preview renders only
+    the frames shown and leaves the others empty); None: a crop with any alpha.
 
     Returns ((H, W, 3) uint8 sRGB image, (n,) int frame indices shown). The
     copies are painted far to near, so a nearer copy hides a farther one as in
@@ -159,7 +161,10 @@ def strobe_image(plate: np.ndarray, balls: Sequence[BallCrop], shadows: Sequence
     if plate.ndim != 3 or plate.shape[2] != 3 or plate.dtype != np.uint8:
         raise ValueError(f"plate must be (H, W, 3) uint8, got {plate.shape} {plate.dtype}")
     H, W = plate.shape[:2]
-    coverage = np.array([float(b.rgba[..., 3].max()) if b.rgba.size else 0.0 for b in balls])
+    if seen is None:
+        coverage = np.array([float(b.rgba[..., 3].max()) if b.rgba.size else 0.0 for b in balls])
+    else:
+        coverage = np.asarray(seen, bool).astype(np.float64)
     shown = strobe_indices(coverage, every, target)
     canvas = plate.copy()
     if shown.size == 0:
