@@ -273,3 +273,16 @@ def test_frames_the_prediction_cannot_tell_are_rendered_to_decide(gl, scene, ful
     strobe = f"{STEM}_strobe.png"
     assert ((write_shot(shot, tmp_path / "p") / strobe).read_bytes()
             == (write_shot(full_shot, tmp_path / "f") / strobe).read_bytes())
+
+
+def test_preview_strobe_when_the_mesh_hides_the_ball(gl, scene, monkeypatch, tmp_path):
+    """Without the depth map (a re-simulation that rescaled it), the renderer hides the ball by the mesh's
+    own depth image; the preview predicts with that same image and still gives the full shot's strobe."""
+    monkeypatch.setattr(pipeline, "_scene_depth", lambda shot: None)
+    cfg = replace(scene.config, export=replace(scene.config.export, video=False, gif=False, frames=False))
+    strobe = f"{STEM}_strobe.png"
+    full = write_shot(_shot(scene, cfg), tmp_path / "full")
+    preview = write_shot(_shot(scene, _preview(cfg)), tmp_path / "preview")
+    assert (full / strobe).read_bytes() == (preview / strobe).read_bytes()
+    frames = [json.loads((d / "trajectory.json").read_text())["frames"] for d in (full, preview)]
+    assert frames[0] == frames[1] and not all(f["visible"] for f in frames[0])

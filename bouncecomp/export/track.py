@@ -34,7 +34,7 @@ def track_rows(shot) -> list[tuple]:
     rows = []
     for i in range(len(shot.frames)):
         u, v = track["uv"][i]
-        visible = shot.coverage(i) > 0 if shot.ball else bool(track["in_view"][i])
+        visible = shot.seen(i) if shot.ball else bool(track["in_view"][i])
         ok = bool(np.isfinite([u, v]).all())
         rows.append((start + i, round(float(u) + 0.5, 3) if ok else None, round(float(v) + 0.5, 3) if ok else None,
                      round(float(track["radius_px"][i]), 3), int(visible), int(bool(shot.frames.contacts[i]))))
