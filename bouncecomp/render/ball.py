@@ -234,13 +234,15 @@ def _frame_seen(K: Intrinsics, centers: np.ndarray, r: float, scene: SceneDepth 
         th = np.minimum(angle + slack, math.asin(min(1.0, ri / dist)))
         t_in = dist * np.cos(th) - np.sqrt(np.maximum(ri * ri - (dist * np.sin(th)) ** 2, 0.0))
         far = (t_in * np.minimum(d[..., 2] + slack, 1.0) + 0.001).astype(np.float32)
-        if scene is None:
-            hid_near = hid_far = np.zeros(angle.shape, np.float32)
-        else:
-            hid_far = scene.hidden(K, win, s, far, OCCLUSION_TOLERANCE * far + 0.002)
-            hid_near = scene.hidden(K, win, s, near, OCCLUSION_TOLERANCE * near + 0.002)
+        if scene is None:  # nothing hides the ball
+            if inside.any():
+                return SEEN
+            unsure = unsure or not outside.all()
+            continue
+        hid_far = scene.hidden(K, win, s, far, OCCLUSION_TOLERANCE * far + 0.002)
         if np.any(inside & (hid_far <= 0.5)):
             return SEEN  # a sample the ball surely covers, and the scene surely does not hide
+        hid_near = scene.hidden(K, win, s, near, OCCLUSION_TOLERANCE * near + 0.002)
         if not np.all(outside | (hid_near >= 1.0)):
             unsure = True  # neither surely missed nor surely hidden somewhere
     return UNSURE if unsure else UNSEEN
