@@ -107,7 +107,7 @@ def _shot_options(
     config: Annotated[Optional[Path], typer.Option(help="A shot.toml to start from (flags override it).")] = None,
     ball: Annotated[Optional[str], typer.Option(help="Ball preset name or a .toml file (see `bouncecomp presets`).")] = None,
     surface: Annotated[Optional[str], typer.Option(help="Surface preset (wood, carpet, tile, concrete) or a .toml file.")] = None,
-    depth_backend: Annotated[Optional[str], typer.Option(help="auto, prior, file, hf or learned.")] = None,
+    depth_backend: Annotated[Optional[str], typer.Option(help="auto, prior, file, hf, learned or embedded (the photo's own depth map; auto uses it when the file has one).")] = None,
     depth: Annotated[Optional[Path], typer.Option(help="Depth file for the file backend (.npy/.npz metres, 16-bit PNG, .exr, .pfm).")] = None,
     depth_scale: Annotated[Optional[float], typer.Option(help="Metres per unit of a PNG depth file [default: 0.001].")] = None,
     depth_model: Annotated[Optional[str], typer.Option(help="Local folder or hub id of a transformers depth model (hf backend).")] = None,
@@ -261,8 +261,8 @@ def render_cmd(
         folder = folders[0]
     summary = {
         "photo": str(photo), "output": str(folder), "outputs": [str(f) for f in folders], "frames": len(result.frames), "fps": cfg.export.fps,
-        "depth_backend": result.depth_backend, "intrinsics": result.intrinsics.to_dict(),
-        "camera": result.camera.to_dict(), "gravity_source": result.geometry.gravity_source,
+        "depth_backend": result.depth_backend, "depth_source": result.depth.source,
+        "intrinsics": result.intrinsics.to_dict(), "camera": result.camera.to_dict(), "gravity_source": result.geometry.gravity_source,
         "bounces": [round(float(result.trajectory.t[i]), 4) for i in result.trajectory.bounces()],
         "timings_s": {k: round(v, 4) for k, v in result.timings.items()}, "notes": result.notes,
     }

@@ -250,7 +250,7 @@ DEFAULT_CAMERA_HEIGHT = 1.5
 @dataclass(frozen=True)
 class DepthSettings:
     backend: str = "auto"
-    """Depth backend: auto, learned, prior, file, hf."""
+    """Depth backend: auto, learned, prior, file, hf, embedded (the photo file's own depth map)."""
     path: Optional[str] = None
     """Depth file for the file backend (.npy/.npz metres, 16-bit PNG, .exr, .pfm)."""
     scale: float = 0.001

@@ -18,7 +18,7 @@ import numpy as np
 from .camera import Intrinsics
 from .calibrate import Calibration, calibrate, down_from_angles
 from .config import CameraSettings, ShotConfig
-from .depth import DepthMap, get_backend, resolve_name
+from .depth import DepthMap, select_backend
 from .errors import InputError
 from .geometry import SceneGeometry, Upright, scene_geometry
 from .image import Photo, load_photo, photo_intrinsics, working_copy
@@ -211,7 +211,7 @@ def estimate_depth(photo: str | Path | Photo, config: Optional[ShotConfig] = Non
     if not isinstance(photo, Photo):
         photo = load_photo(photo)
     K = photo_intrinsics(photo.width, photo.height, photo.focal_35mm, cfg.camera)
-    backend = get_backend(replace(cfg.depth, backend=resolve_name(cfg.depth.backend)))
+    _, backend = select_backend(cfg.depth, photo.path)
     return photo, backend.estimate(photo.rgb, K, cfg.camera)
 
 
@@ -293,10 +293,7 @@ def estimate_scene(photo: str | Path | Photo, config: Optional[ShotConfig] = Non
     done("calibrate", t0)
 
     t0 = time.perf_counter()
-    backend_name = resolve_name(cfg.depth.backend)
-    if cfg.depth.backend == "auto":
-        notes.append(f"depth backend auto -> {backend_name}")
-    backend = get_backend(replace(cfg.depth, backend=backend_name))
+    backend_name, backend = select_backend(cfg.depth, photo.path, notes)  # auto: the photo's own depth map first
     encoding = None
     if hasattr(backend, "estimate_with_encoding"):  # the learned network: keep what re-simulation reads
         depth, encoding = backend.estimate_with_encoding(work, Kw, camera.settings)
@@ -306,7 +303,7 @@ def estimate_scene(photo: str | Path | Photo, config: Optional[ShotConfig] = Non
 
     t0 = time.perf_counter()
     geo = scene_geometry(depth.z, depth.valid, Kw, cfg.geometry, camera.settings, g=cfg.physics.gravity,
-                         seed=cfg.seed, upright=upright, measured=backend_name == "file",
+                         seed=cfg.seed, upright=upright, measured=backend_name == "file" or depth.measured,
                          scale=cfg.geometry.scale, camera_height=cfg.camera.height_or_default)
     raw_depth, depth = depth, _consistent(depth, geo)
     notes += list(geo.notes)

@@ -492,7 +492,7 @@ def test_hf_model_with_no_usable_output_is_a_shot_error(tiny_models, monkeypatch
 # registry, learned slot, weights I/O
 # ---------------------------------------------------------------------------
 def test_backend_names():
-    assert backend_names() == ["auto", "file", "hf", "learned", "prior"]
+    assert backend_names() == ["auto", "embedded", "file", "hf", "learned", "prior"]
 
 
 def test_auto_resolves_to_prior_without_weights_and_learned_with(tmp_path, monkeypatch):

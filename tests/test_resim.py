@@ -350,3 +350,22 @@ def test_a_given_depth_map_is_not_rescaled(tiny_models, tmp_path):
     np.testing.assert_array_equal(shot.frames.position, _shot(photo, resim="off", depth=given).frames.position)
     traj = _shot(photo, resim="traj", depth=given)
     assert not np.allclose(traj.frames.position, shot.frames.position)
+
+
+def test_a_phones_depth_map_in_metres_is_not_rescaled(tiny_models, tmp_path):
+    """The depth a phone stored in the photo (auto -> embedded) is a measurement, like --depth."""
+    from PIL import Image
+
+    from test_embedded_depth import _linear_samples, _png16, dynamic_depth_jpeg
+
+    z = np.full((120, 160), 3.0, np.float32)
+    z[60:] = np.linspace(3.0, 1.2, 60)[:, None]
+    rgb = np.asarray(Image.open(_photo(tmp_path)).convert("RGB"))
+    photo = tmp_path / "phone.jpg"
+    photo.write_bytes(dynamic_depth_jpeg(rgb, _png16(_linear_samples(z, 0.5, 6.0, bits=16)), "image/png",
+                                         {"Format": "RangeLinear", "Near": 0.5, "Far": 6.0, "Units": "Meters"}))
+    shot = _shot(photo, resim="full")
+    assert shot.depth_backend == "embedded" and shot.depth.measured
+    assert shot.resim["depth_range"] == "kept: the depth map was given (the photo's own depth map)"
+    np.testing.assert_allclose(shot.depth.z, z, atol=1e-3)
+    np.testing.assert_array_equal(shot.frames.position, _shot(photo, resim="off").frames.position)

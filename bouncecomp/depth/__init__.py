@@ -1,4 +1,5 @@
 """Depth estimation behind a registry of named backends."""
-from .base import DepthBackend, DepthMap, backend_names, get_backend, register, resolve_name
+from .base import DepthBackend, DepthMap, backend_names, get_backend, register, resolve_name, select_backend
 
-__all__ = ["DepthBackend", "DepthMap", "backend_names", "get_backend", "register", "resolve_name"]
+__all__ = ["DepthBackend", "DepthMap", "backend_names", "get_backend", "register", "resolve_name",
+           "select_backend"]

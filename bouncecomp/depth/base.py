@@ -7,8 +7,8 @@ backend is asked for, with an install hint.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import Callable, Protocol
+from dataclasses import dataclass, replace
+from typing import Callable, Optional, Protocol
 
 import numpy as np
 
@@ -29,6 +29,9 @@ class DepthMap:
     """"metric" when the backend gives metres, "relative" when only up to scale (then scaled by a stated rule)."""
     source: str
     """Which backend (and file or model) produced it."""
+    measured: bool = False
+    """True for a measurement in metres (a depth file, a phone's stored depth map): the geometry keeps
+    its depth and re-simulation does not rescale it."""
 
     def __post_init__(self):
         if self.z.ndim != 2 or self.z.shape != self.valid.shape:
@@ -64,7 +67,8 @@ def backend_names() -> list[str]:
 
 
 def resolve_name(name: str) -> str:
-    """``auto`` -> ``learned`` when its weights are shipped, else ``prior``."""
+    """``auto`` -> ``learned`` when its weights are shipped, else ``prior`` (``select_backend`` looks at
+    the photo first: its own depth map, ``embedded``, comes before both)."""
     _load_builtin()
     if name != "auto":
         if name not in _REGISTRY:
@@ -74,6 +78,27 @@ def resolve_name(name: str) -> str:
     return "learned" if weights_available() else "prior"
 
 
+def select_backend(settings: DepthSettings, photo_path=None, notes: Optional[list] = None
+                   ) -> tuple[str, DepthBackend]:
+    """The backend for one photo, and its name: ``auto`` takes the depth map the photo file itself
+    carries (``embedded``) when it has a usable one, else ``resolve_name``'s choice. ``notes`` gets
+    what auto chose and why (a stored map that cannot be used is a note, not an error);
+    ``embedded`` asked for on a photo without a usable map is an InputError naming the photo."""
+    notes = notes if notes is not None else []
+    if settings.backend in ("auto", "embedded") and photo_path:
+        from .embedded import photo_depth_backend
+
+        backend = photo_depth_backend(photo_path, required=settings.backend == "embedded", notes=notes)
+        if backend is not None:
+            if settings.backend == "auto":
+                notes.append("depth backend auto -> embedded")
+            return "embedded", backend
+    name = resolve_name(settings.backend)
+    if settings.backend == "auto":
+        notes.append(f"depth backend auto -> {name}")
+    return name, _REGISTRY[name](replace(settings, backend=name))
+
+
 def get_backend(settings: DepthSettings) -> DepthBackend:
     """Build the backend the settings name (``auto`` resolved)."""
     return _REGISTRY[resolve_name(settings.backend)](settings)
@@ -81,4 +106,4 @@ def get_backend(settings: DepthSettings) -> DepthBackend:
 
 def _load_builtin() -> None:
     # Importing the modules runs their @register decorators; each is cheap to import.
-    from . import file, hf, learned, prior  # noqa: F401
+    from . import embedded, file, hf, learned, prior  # noqa: F401

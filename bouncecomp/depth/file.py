@@ -287,7 +287,7 @@ class FileDepth:
             log.warning("%s: depth map is %dx%d but the photo is %dx%d; resizing the depth map",
                         self.path, z.shape[1], z.shape[0], width, height)
             z, valid = resize_depth(z, valid, width, height)
-        return DepthMap(z=z, valid=valid, kind="metric", source=f"file:{self.path}")
+        return DepthMap(z=z, valid=valid, kind="metric", source=f"file:{self.path}", measured=True)
 
 
 @register("file")

@@ -238,10 +238,12 @@ def resimulate(cfg: ShotConfig, rgb: np.ndarray, Kw: Intrinsics, depth: DepthMap
     info: dict = {"mode": cfg.resim}
     # A depth map given with --depth is a measurement (a sensor, a render, a hand-made map): the method
     # corrects simulations on estimated depth, and rescaling a measurement would only move occlusion and
-    # shadows off the photo. Asked for explicitly (--resim traj / depth), a network still runs.
-    measured = cfg.depth.backend == "file"
+    # shadows off the photo. Asked for explicitly (--resim traj / depth), a network still runs. A
+    # phone's stored depth in metres (the embedded backend) is a measurement too.
+    given = "--depth" if cfg.depth.backend == "file" else "the photo's own depth map"
+    measured = cfg.depth.backend == "file" or (raw if raw is not None else depth).measured
     if measured and cfg.resim == "full":
-        info.update(depth_range="kept: the depth map was given (--depth)",
+        info.update(depth_range=f"kept: the depth map was given ({given})",
                     trajectory="kept: simulated on the given depth map (ask for --resim traj to correct it)")
         return simulated, geo, depth, info
     if not weights_available():
@@ -253,7 +255,7 @@ def resimulate(cfg: ShotConfig, rgb: np.ndarray, Kw: Intrinsics, depth: DepthMap
     x0 = network_states(simulated)
     geo1, sim1, depth1 = geo, simulated, depth
     if cfg.resim == "depth" and measured:
-        info["depth_range"] = "kept: the depth map was given (--depth), so H does not rescale it"
+        info["depth_range"] = f"kept: the depth map was given ({given}), so H does not rescale it"
     elif cfg.resim in ("full", "depth"):
         # H corrects the range of the network's own depth (what it was trained on), not of the map the
         # upright floor already changed; the rescaled map is then made upright again. With the floor

@@ -370,9 +370,9 @@ def _backend_name(depth_backend: str) -> str:
     from ..depth import resolve_name
 
     name = resolve_name(depth_backend)
-    if name == "file":
-        raise InputError("the file backend reads one depth file per photo, and a data set has none; "
-                         "annotate with prior, hf or learned")
+    if name in ("file", "embedded"):
+        raise InputError(f"the {name} backend reads a depth map given with each photo, and a data set's renders "
+                         "have none; annotate with prior, hf or learned")
     return name
 
 
