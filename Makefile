@@ -7,8 +7,13 @@ STAMP   := $(VENV)/.bouncecomp-installed
 DEBS    := libegl1 libgl1-mesa-dri libosmesa6 libgomp1
 TEST_DEBS := chromium
 PYTEST_ARGS ?=
+# Blender's Python module (bpy from PyPI) for the hand-off check, in its own venv: bpy 4.2 is built
+# for Python 3.11 only, and its ~520 MB download is not for everyone.
+BLENDER_PY ?= python3.11
+BVENV   := .venv-blender
+BSTAMP  := $(BVENV)/.bpy-installed
 
-.PHONY: setup test-setup demo test test-slow bench doctor clean
+.PHONY: setup test-setup demo test test-slow test-blender bench doctor clean
 
 setup: $(STAMP)
 
@@ -45,6 +50,16 @@ test: test-setup
 
 test-slow: test-setup
 	$(VPY) -m pytest -q -m slow $(PYTEST_ARGS)
+
+# The --usd file imported into Blender (bpy 4.2, headless): the ball and the camera against trajectory.json.
+test-blender: setup $(BSTAMP)
+	$(VPY) -m pytest -q -m slow tests/test_blender.py $(PYTEST_ARGS)
+
+$(BSTAMP):
+	@[ -x $(BVENV)/bin/python ] || $(BLENDER_PY) -m venv $(BVENV)
+	$(BVENV)/bin/python -m pip install -q --upgrade pip
+	$(BVENV)/bin/python -m pip install -q bpy==4.2.0 numpy
+	@touch $(BSTAMP)
 
 bench: setup
 	$(VPY) benchmarks/bench_pipeline.py
