@@ -360,3 +360,17 @@ def test_cli_embedded_on_a_photo_without_depth_is_one_line_and_exit_2(tmp_path):
     assert r.exit_code == 2
     assert "carries no depth map" in r.output and str(path) in r.output and "Traceback" not in r.output
     assert not (tmp_path / "out").exists()
+
+
+def test_cli_a_corrupt_heic_is_still_one_line_and_exit_2(tmp_path):
+    import pillow_heif
+
+    whole = tmp_path / "whole.heic"
+    pillow_heif.from_bytes(mode="RGB", size=(W, H), data=_rgb().tobytes()).save(str(whole), quality=90)
+    cut = tmp_path / "cut.heic"
+    cut.write_bytes(whole.read_bytes()[: whole.stat().st_size // 2])
+    r = runner.invoke(app, [str(cut), "--out", str(tmp_path / "out"), *FAST])
+    assert r.exit_code == 2 and "Traceback" not in r.output
+    lines = [ln for ln in r.output.splitlines() if ln.strip()]
+    assert len(lines) == 1 and str(cut) in lines[0] and "corrupt" in lines[0], r.output
+    assert not (tmp_path / "out").exists()
