@@ -1,9 +1,9 @@
 """Depth maps stored in phone photos: Android Dynamic Depth / GDepth JPEGs and iPhone HEIC depth images.
 
-The JPEGs are built here byte by byte (a JPEG, an XMP packet in an APP1 segment, the depth image
-appended or base64 in the extended XMP) from a known depth map, and the recovered metres are compared
-with it. pillow-heif (1.9) writes HEIC but not HEIC depth images, so the HEIC conversion is checked on
-the structures pillow-heif hands over (its depth image's samples and representation info).
+The files are built here from a known depth map, and the recovered metres are compared with it: the
+JPEGs byte by byte (a JPEG, an XMP packet in an APP1 segment, the depth image appended or base64 in
+the extended XMP), the HEICs box by box around two pictures pillow-heif encodes (heic_depth.py:
+pillow-heif 1.9 writes no depth images itself), then read back through pillow-heif and libheif.
 """
 from __future__ import annotations
 
@@ -28,6 +28,7 @@ from bouncecomp.depth.embedded import (UnreadableDepth, google_range_to_metres, 
 from bouncecomp.errors import InputError
 
 from conftest import plane_depth
+from heic_depth import depth_sei, heic_with_depth
 
 W, H = 160, 120
 RDF = "http://www.w3.org/1999/02/22-rdf-syntax-ns#"
@@ -160,47 +161,51 @@ def test_heif_depth_representations_convert_by_the_files_metadata():
         assert np.isinf(z[0, 0]) and z[0, 1] == pytest.approx(5 * z[0, 2])  # disparity up to scale
 
 
-def test_a_heic_depth_image_from_pillow_heif_is_resampled_to_the_photo(tmp_path, monkeypatch):
-    """_heif_depth on what pillow_heif.open_heif hands over (it cannot write depth images to a file)."""
-    import pillow_heif
-
-    z_true = _room_depth(80, 60)
+def _disparity_heic(tmp_path, name="portrait.heic", size=(80, 60), subtype=None) -> tuple:
+    """An iPhone-style portrait HEIC: 8-bit uniform disparity between d_min and d_max (1/m) of the room."""
+    z_true = _room_depth(*size)
     d_min, d_max = 1 / 6.0, 1 / 0.9
     samples = np.round((1 / z_true - d_min) / (d_max - d_min) * 255).clip(0, 255).astype(np.uint8)
+    sub = depth_sei(1, d_min=d_min, d_max=d_max) if subtype is None else subtype
+    path = tmp_path / name
+    path.write_bytes(heic_with_depth(_rgb(), samples, sub))
+    return path, samples
 
-    class DepthImage:
-        info = {"metadata": {"d_min": d_min, "d_max": d_max, "representation_type": 1}}
 
-        def __array__(self, dtype=None, copy=None):
-            return samples
-
-    class Heif:
-        size = (W, H)
-        info = {"depth_images": [DepthImage()]}
-
-    path = tmp_path / "portrait.heic"
-    path.write_bytes(b"\x00\x00\x00\x18ftypheic" + b"\x00" * 12)
-    monkeypatch.setattr(pillow_heif, "open_heif", lambda p, **k: Heif())
+def test_an_iphone_portrait_heic_depth_image_is_read_in_metres_and_resampled(tmp_path):
+    path, _ = _disparity_heic(tmp_path)
     found = read_embedded_depth(path)
-    assert found.kind == "metric" and "HEIF depth image 80x60" in found.source
+    assert found.kind == "metric" and "HEIF depth image 80x60" in found.source and "1/m" in found.source
     notes = []
     name, backend = select_backend(DepthSettings(), path, notes)
     assert name == "embedded" and any("depth from the photo file itself" in n for n in notes)
     dm = backend.estimate(_rgb(), Intrinsics.from_fov(W, H, 60.0), CameraSettings())
     assert dm.z.shape == (H, W) and dm.valid.all() and dm.kind == "metric" and dm.measured
     truth = _room_depth()
-    # 8-bit disparity over 0.9..6 m and a 2x upsampling: within 5% away from the floor-wall corner.
+    # 8-bit disparity over 0.9..6 m and a 2x upsampling: within 5% but near the floor-wall corner.
     err = np.abs(dm.z - truth) / truth
     assert np.median(err) < 0.02 and np.percentile(err, 90) < 0.05
 
-    DepthImage.info = {"metadata": None}
+
+def test_heic_depth_in_metres_by_its_representation_type(tmp_path):
+    z_true = _room_depth(80, 60)
+    n = np.clip((z_true - 0.5) / (7.0 - 0.5), 0, 1)
+    path = tmp_path / "z.heic"
+    path.write_bytes(heic_with_depth(_rgb(), np.round(n * 255).astype(np.uint8), depth_sei(2, z_near=0.5, z_far=7.0)))
+    found = read_embedded_depth(path)
+    assert found.kind == "metric" and "uniform depth" in found.source
+    assert np.max(np.abs(found.z - z_true)) < 2 * 6.5 / 255  # 8 bits over 0.5..7 m, HEVC at quality 100
+
+
+def test_a_heic_depth_image_without_units_or_the_photos_shape_is_relative_or_unused(tmp_path):
+    path, _ = _disparity_heic(tmp_path, subtype=b"")  # no depth representation info
     notes = []
     dm = select_backend(DepthSettings(), path, notes)[1].estimate(_rgb(), Intrinsics.from_fov(W, H, 60.0),
                                                                   CameraSettings())
     assert dm.kind == "relative" and not dm.measured and any("no stated units" in n for n in notes)
     assert np.median(dm.z[dm.valid]) == pytest.approx(3.0, rel=1e-3)
 
-    Heif.size = (H, W)  # portrait photo, landscape map: a rotation the file does not state
+    path, _ = _disparity_heic(tmp_path, "turned.heic", size=(60, 80))  # portrait map, landscape photo
     notes = []
     assert select_backend(DepthSettings(backend="prior"), path, notes)[0] == "prior" and notes == []
     name, _ = select_backend(DepthSettings(), path, notes)
@@ -336,21 +341,27 @@ FAST = ["--resim", "off", "--duration", "0.3", "--fps", "10", "--no-video", "--n
         "--json", "-q"]
 
 
-def test_cli_auto_uses_the_phones_depth_and_says_so(tmp_path):
-    path = tmp_path / "phone.jpg"
-    path.write_bytes(dynamic_depth_jpeg(_rgb(), _png16(_inverse_samples(_room_depth(), 0.5, 8.0)), "image/png",
-                                        {"Format": "RangeInverse", "Near": 0.5, "Far": 8.0, "Units": "Meters"}))
+@pytest.mark.parametrize("kind", ["jpeg", "heic"])
+def test_cli_auto_uses_the_phones_depth_and_says_so(tmp_path, kind):
+    if kind == "jpeg":
+        path = tmp_path / "phone.jpg"
+        path.write_bytes(dynamic_depth_jpeg(_rgb(), _png16(_inverse_samples(_room_depth(), 0.5, 8.0)), "image/png",
+                                            {"Format": "RangeInverse", "Near": 0.5, "Far": 8.0, "Units": "Meters"}))
+        stored, tol = "RangeInverse", 0.03
+    else:
+        path, _ = _disparity_heic(tmp_path, "phone.heic")
+        stored, tol = "uniform disparity", 0.06  # 8-bit disparity at half the size
     r = runner.invoke(app, [str(path), "--out", str(tmp_path / "out"), "--fov", "60", "--no-calibrate", *FAST],
                       catch_exceptions=False)
     assert r.exit_code == 0, r.output
     summary = json.loads(r.stdout)
     assert summary["depth_backend"] == "embedded"
-    assert summary["depth_source"].startswith(f"embedded:{path}") and "RangeInverse" in summary["depth_source"]
+    assert summary["depth_source"].startswith(f"embedded:{path}") and stored in summary["depth_source"]
     assert "depth backend auto -> embedded" in summary["notes"]
     traj = json.loads((tmp_path / "out" / "phone" / "trajectory.json").read_text())
     assert traj["depth_backend"] == "embedded" and traj["depth_source"] == summary["depth_source"]
     # The measured floor is the file's: 1.5 m below a level camera.
-    assert traj["floor"]["offset"] == pytest.approx(1.5, abs=0.03)
+    assert traj["floor"]["offset"] == pytest.approx(1.5, abs=tol)
 
 
 def test_cli_embedded_on_a_photo_without_depth_is_one_line_and_exit_2(tmp_path):

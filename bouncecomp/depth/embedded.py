@@ -22,8 +22,8 @@ depth representation info as ``info["metadata"]``). With ``n`` the sample over i
   ``relative``: scaled so that its median is ``hf.RELATIVE_MEDIAN_DEPTH`` and then by the
   geometry's scale rule, like any relative estimate.
 
-pillow-heif 1.9 reads depth images but cannot write them, so the tests check this conversion on
-the structures pillow-heif hands over, and check a HEIC pillow-heif writes (no depth) end to end.
+pillow-heif 1.9 reads depth images but cannot write them; the tests assemble such HEICs box by
+box around pictures pillow-heif encodes (tests/heic_depth.py) and read them back through libheif.
 
 **JPEG with Google's depth XMP** (Android):
 
