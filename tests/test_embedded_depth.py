@@ -94,7 +94,7 @@ def dynamic_depth_jpeg(rgb: np.ndarray, depth_item: bytes, depth_mime: str, dept
     items = ['<rdf:li rdf:parseType="Resource"><Container:Item Item:Mime="image/jpeg" Item:Semantic="Primary"/>'
              '</rdf:li>',
              f'<rdf:li rdf:parseType="Resource"><Container:Item Item:Mime="{depth_mime}" Item:Semantic="Depth" '
-             f'Item:Length="{len(depth_item)}" Item:DataURI="android/depthmap"/></rdf:li>']
+             f'Item:Length="{len(depth_item)}" Item:URI="android/depthmap"/></rdf:li>']
     if extra_item:
         items.append(f'<rdf:li rdf:parseType="Resource"><Container:Item Item:Mime="image/png" '
                      f'Item:Semantic="Confidence" Item:Length="{len(extra_item)}"/></rdf:li>')

@@ -31,7 +31,7 @@ box around pictures pillow-heif encodes (tests/heic_depth.py) and read them back
   primary JPEG, in order, each with ``Item:Mime`` and ``Item:Length`` (``Item:Padding`` after
   it); the ``Depth:DepthMap`` of a camera gives ``Depth:Format``, ``Depth:Near``, ``Depth:Far``,
   ``Depth:Units`` (``Meters``; ``None`` means relative), ``Depth:MeasureType`` and which item holds
-  the map (``Depth:DepthURI``, else the item whose ``Item:Semantic`` is ``Depth``).
+  the map (``Depth:DepthURI`` naming an ``Item:URI``, else the item whose ``Item:Semantic`` is ``Depth``).
 - the older GDepth form: ``GDepth:Format``/``Near``/``Far``/``Mime``/``Units`` in the XMP and
   the image base64-encoded in ``GDepth:Data``, in the extended XMP (APP1 chunks reassembled by
   offset).
@@ -308,8 +308,13 @@ def _dynamic_depth(data: bytes, roots, container: ET.Element) -> tuple:
     if not items:
         raise UnreadableDepth("its Dynamic Depth directory lists no items")
     depth = _all_props(roots, NS_DEPTH)
-    want = depth.get("DepthURI")
-    pick = next((i for i, it in enumerate(items) if want and it.get("DataURI") == want), None)
+    # The spec spells them Depth:DepthURI and Item:URI; writers vary the case (and DataURI is seen).
+    want = next((v for k, v in depth.items() if k.lower() == "depthuri"), None)
+
+    def uri(it):
+        return next((v for k, v in it.items() if k.lower() in ("uri", "datauri")), None)
+
+    pick = next((i for i, it in enumerate(items) if want and uri(it) == want), None)
     if pick is None:
         pick = next((i for i, it in enumerate(items) if it.get("Semantic", "").lower() == "depth"), None)
     if pick is None or pick == 0:
