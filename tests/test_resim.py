@@ -241,11 +241,24 @@ def test_every_mode_runs_and_full_differs_from_off(tiny_models, tmp_path, monkey
         assert _shot(photo, resim=mode).resim["mode"] == mode
 
 
-def test_full_keeps_g_only_up_to_where_the_ball_gains_energy(tiny_models, tmp_path):
-    """The random tiny G makes the ball gain energy: full keeps its correction up to there, then simulates."""
+def test_full_keeps_g_only_up_to_where_the_ball_gains_energy(tiny_models, tmp_path, monkeypatch):
+    """A correction that follows the simulation, then jumps 50 cm sideways at 0.5 s: full keeps it up to
+    there, then simulates. (The random tiny G gains energy from its very first step against the
+    launch: then the simulation on H's corrected depth is kept whole.)"""
     from bouncecomp.resim import resimulate
 
     photo = _photo(tmp_path)
+    full = _shot(photo, resim="full", duration=3.0)
+    assert full.resim["energy_rise_J_per_kg"] > resimulate.ENERGY_RISE_LIMIT
+    assert "from its start" in full.resim["fallback"]
+    assert full.trajectory.meta.get("stage") == "physics"
+
+    def jumps_at_half_a_second(models, encoding, x, z):
+        out = np.array(x, np.float64)
+        out[10:, 0] += 0.5  # 10 m/s sideways, for one step
+        return out
+
+    monkeypatch.setattr(resimulate, "update_trajectory", jumps_at_half_a_second)
     full = _shot(photo, resim="full", duration=3.0)
     assert full.resim["energy_rise_J_per_kg"] > resimulate.ENERGY_RISE_LIMIT
     assert "gains" in full.resim["fallback"]
@@ -254,8 +267,9 @@ def test_full_keeps_g_only_up_to_where_the_ball_gains_energy(tiny_models, tmp_pa
     kept = float(full.resim["fallback"].split("kept to ")[1].split(" s")[0])
     t = full.trajectory.t
     head = t[t <= kept + 1e-9]
-    assert 0 < kept < 1.45 and np.allclose(np.diff(head), 1 / 20)
+    assert kept == pytest.approx(0.45) and np.allclose(np.diff(head), 1 / 20)
     assert np.allclose(np.diff(t[len(head):]), 1 / 240)
+    np.testing.assert_array_equal(full.trajectory.position[0], full.launch.position)
 
 
 def test_physical_prefix_ends_before_the_first_interval_that_gains_energy():

@@ -106,21 +106,46 @@ def update_trajectory(models: ResimModels, encoding: np.ndarray, x: np.ndarray, 
     return out[0].numpy().astype(np.float64)
 
 
-def energy_excess_of(x: np.ndarray, gravity: np.ndarray) -> np.ndarray:
-    """(T, 3) 20 Hz states -> (T - 2,) ``nets.energy_excess`` (J/kg) of intervals 1 ... T - 2."""
-    import torch
+def energy_excess_of(x: np.ndarray, gravity: np.ndarray, launch: Optional[Launch] = None,
+                     tol: float = 0.05) -> np.ndarray:
+    """(T, 3) 20 Hz states -> per interval, by how much (J/kg) its mechanical energy exceeds the reference.
 
-    from .nets import energy_excess
+    Without ``launch``: ``nets.energy_excess`` (the training loss's measure), (T - 2,) values for
+    intervals 1 ... T - 2 against the first interval. With ``launch``: (T - 1,) values for every
+    interval 0 ... T - 2 against the launch's own energy, 0.5 |v0|^2 + |g| h0 along the shot's
+    gravity, so a correction that gains energy in its very first step is caught too (G keeps the
+    start, so its first step is where a wrong speed shows first). Energy is an interval's chord
+    velocity and the mean height of its ends (free flight from the launch comes out 0.125 |g|^2 dt^2,
+    0.03 J/kg, below the launch's); ``tol`` of the energy above the clip's lowest point is allowed,
+    as in ``nets.energy_excess``.
+    """
+    if launch is None:
+        import torch
 
-    return energy_excess(torch.as_tensor(x[None], dtype=torch.float64),
-                         torch.as_tensor(np.asarray(gravity)[None], dtype=torch.float64))[0].numpy()
+        from .nets import energy_excess
+
+        return energy_excess(torch.as_tensor(x[None], dtype=torch.float64),
+                             torch.as_tensor(np.asarray(gravity)[None], dtype=torch.float64))[0].numpy()
+    x = np.asarray(x, dtype=np.float64)
+    g = float(np.linalg.norm(gravity))
+    up = -np.asarray(gravity, dtype=np.float64) / g
+    h = x @ up
+    v = np.diff(x, axis=0) * HZ
+    e = 0.5 * np.einsum("ij,ij->i", v, v) + g * 0.5 * (h[1:] + h[:-1])
+    v0 = np.asarray(launch.velocity, dtype=np.float64)
+    e0 = 0.5 * float(v0 @ v0) + g * float(np.asarray(launch.position, dtype=np.float64) @ up)
+    return np.maximum(e - e0 - tol * abs(e0 - g * h.min()), 0.0)
 
 
-def physical_prefix(excess: np.ndarray, atol: float = 0.01) -> int:
+def physical_prefix(excess: np.ndarray, atol: float = 0.01, first: int = 1) -> int:
     """How many states come before the first interval that gains energy (``energy_excess_of`` above
-    ``atol`` J/kg): the motion up to there can be kept, and simulated on from its last state."""
+    ``atol`` J/kg): the motion up to there can be kept, and simulated on from its last state.
+
+    ``first`` is the interval ``excess[0]`` describes: 1 for ``energy_excess_of`` without a launch,
+    0 with one. Interval i joins states i and i + 1, so a gain in interval i keeps states 0 ... i.
+    """
     bad = np.flatnonzero(excess > atol)
-    return len(excess) + 2 if not len(bad) else int(bad[0]) + 2  # interval i + 1: states i + 1 to i + 2
+    return len(excess) + first + 1 if not len(bad) else int(bad[0]) + first + 1
 
 
 def bounce_states(x: np.ndarray, gravity: np.ndarray) -> np.ndarray:
@@ -170,7 +195,15 @@ def push_out_of_mesh(pos: np.ndarray, vertices: np.ndarray, faces: np.ndarray, r
                      floor=None) -> tuple[np.ndarray, np.ndarray]:
     """Move every state that penetrates the mesh (or the floor plane) out along the surface normal.
 
-    Returns the corrected (n, 3) positions and the (n,) distance each was moved (metres).
+    G's states may sink into a surface (a bounce a little low, a roll through a slope): shown, the
+    ball would vanish into the floor, and the simulation that continues from the last state would
+    start inside the scene. A state on the far side of its nearest triangle is behind the surface and
+    is put in front of it; but when that nearest point lies on an open edge of the mesh (a border of
+    the photo, a cut across a depth discontinuity), the state is beside the surface, not behind it:
+    it is moved only if the ball overlaps the edge, and then just away from it, never across.
+
+    (n, 3) positions in camera metres -> the corrected (n, 3) positions and the (n,) distance each
+    was moved (metres).
     """
     from ..geometry import closest_points
 
@@ -181,15 +214,73 @@ def push_out_of_mesh(pos: np.ndarray, vertices: np.ndarray, faces: np.ndarray, r
     normals /= np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-300)
     # Penetration: nearer than the radius to the surface, or on its far side.
     side = np.einsum("ij,ij->i", out - closest, normals)
+    beside = np.zeros(len(out), bool)
+    behind = side < 0
+    if behind.any():
+        beside[behind] = on_open_edge(faces, np.asarray(faces)[tri[behind]], corners[behind], closest[behind])
     depth = np.where(side >= 0, radius - dist, radius + dist)
+    depth[beside] = radius - dist[beside]
     fix = depth > 1e-4
-    out[fix] = closest[fix] + normals[fix] * radius
+    radial = beside & (dist > 1e-9)  # (a state exactly on the edge has no direction away from it)
+    away = np.where(radial[:, None], (out - closest) / np.maximum(dist, 1e-12)[:, None], normals)
+    out[fix] = closest[fix] + away[fix] * radius
     if floor is not None:
         h = out @ floor.normal + floor.offset
         below = h < radius
         out[below] += (radius - h[below])[:, None] * floor.normal
     moved = np.linalg.norm(out - pos, axis=1)
     return out, moved
+
+
+def on_open_edge(faces: np.ndarray, tri_faces: np.ndarray, corners: np.ndarray, points: np.ndarray,
+                 tol: float = 1e-7) -> np.ndarray:
+    """(k,) bool: whether each point (on its triangle) lies on an edge that no other face shares.
+
+    ``faces`` (m, 3) the whole mesh; ``tri_faces`` (k, 3) the vertex ids of each point's triangle,
+    ``corners`` (k, 3, 3) their positions, ``points`` (k, 3) metres. Only the faces around those
+    triangles are looked at, so this costs one pass over ``faces`` whatever its size.
+    """
+    F = np.asarray(faces)
+    near = F[np.isin(F, np.unique(tri_faces)).any(axis=1)]
+    out = np.zeros(len(points), bool)
+    for i in range(len(points)):
+        for j in range(3):
+            a, b = tri_faces[i, j], tri_faces[i, (j + 1) % 3]
+            if ((near == a).any(axis=1) & (near == b).any(axis=1)).sum() > 1:
+                continue  # an inner edge
+            p0, p1 = corners[i, j], corners[i, (j + 1) % 3]
+            e = p1 - p0
+            t = np.clip((points[i] - p0) @ e / max(float(e @ e), 1e-300), 0.0, 1.0)
+            out[i] |= np.linalg.norm(p0 + t * e - points[i]) <= tol
+    return out
+
+
+def leaves_view(pos: np.ndarray, vertices: np.ndarray, radius: float) -> Optional[int]:
+    """The first of (n, 3) camera-space states (metres) whose ball lies wholly outside the view the
+    mesh covers (the cone of directions from the camera through its vertices, or behind the camera),
+    i.e. that has gone out through the mesh's open border; None when every state stays in view.
+
+    A grid mesh covers just the photo's frustum, so past its border there is nothing but the
+    unbounded floor plane: a ball out there has left the scene.
+    """
+    V = np.asarray(vertices, dtype=np.float64)
+    V = V[V[:, 2] > 1e-9]
+    u, v = V[:, 0] / V[:, 2], V[:, 1] / V[:, 2]
+    p = np.asarray(pos, dtype=np.float64)
+    z = np.maximum(p[:, 2], 1e-9)
+    m = radius / z  # the ball's angular radius, about
+    out = ((p[:, 2] <= radius) | (p[:, 0] / z < u.min() - m) | (p[:, 0] / z > u.max() + m)
+           | (p[:, 1] / z < v.min() - m) | (p[:, 1] / z > v.max() + m))
+    bad = np.flatnonzero(out)
+    return int(bad[0]) if len(bad) else None
+
+
+def starting_at(traj: Trajectory, launch: Launch) -> Trajectory:
+    """``traj`` with its first state exactly the launch's position (the physics records the ball
+    through pybullet, which may round it, or set it on a surface it touches)."""
+    pos = np.array(traj.position, dtype=np.float64)
+    pos[0] = launch.position
+    return replace(traj, position=pos)
 
 
 def corrected_trajectory(x_corr: np.ndarray, gravity: np.ndarray, radius: float, q0, spin0) -> Trajectory:
@@ -227,8 +318,12 @@ def resimulate(cfg: ShotConfig, rgb: np.ndarray, Kw: Intrinsics, depth: DepthMap
     training. ``encoding`` is the depth network's image encoding of ``rgb`` when the shot's depth pass
     already made it (else it runs here).
 
-    In ``full``, a correction by G that gains the ball energy is kept only up to
-    where the gain starts, and the ball is simulated on from there; ``info`` says so.
+    The returned trajectory starts exactly at ``launch.position``: when H's rescaled scene encloses
+    the launch (its simulation would have to move the ball), the depth range is kept, and the push-out
+    of G's states leaves the first one alone. In ``full``, a correction by G that gains the ball energy
+    over the launch's (0.5 |v0|^2 + |g| h0) is kept only up to where the gain starts, and the ball is
+    simulated on from there; one that carries the ball out of the mesh's view, where the simulation
+    on the same scene stays in, is dropped for that simulation; ``info`` says so.
 
     Returns the final trajectory (physics rate past 1.5 s), the geometry and depth
     it lives in (the corrected ones, when H ran) and a record of what changed.
@@ -271,26 +366,38 @@ def resimulate(cfg: ShotConfig, rgb: np.ndarray, Kw: Intrinsics, depth: DepthMap
                                    camera_height=cfg.camera.height_or_default)
             if geo_c.depth_z is not None:
                 z1 = geo_c.depth_z
-            sim1, _ = simulate(geo_c, cfg.ball, cfg.surface, launch, cfg.physics)
+            sim_c, placed = simulate(geo_c, cfg.ball, cfg.surface, launch, cfg.physics)
+            if not np.array_equal(placed.position, launch.position):
+                # The rescaled scene encloses the start (or hides it from the camera): the user threw
+                # from there, in free space the photo shows, so it is H's range that is wrong here.
+                # The start is never moved; the scene is kept as it was.
+                moved = float(np.linalg.norm(placed.position - launch.position))
+                raise ShotError(f"the rescaled scene encloses the launch; the simulation there would move it "
+                                f"{moved:.2f} m")
+            sim1 = sim_c
             # The shot shows the corrected scene: occlusion and shadows use this depth too.
             geo1 = geo_c
             depth1 = replace(depth, z=z1,
                              source=f"{depth.source}, range rescaled by H to [{z_min:.2f}, {z_max:.2f}] m")
         except ShotError as exc:  # e.g. the rescaled scene now lies in front of the throw's start
             info["depth_range"] = f"kept: the throw cannot run in the rescaled scene ({exc})"
+    sim1 = starting_at(sim1, launch)
     if cfg.resim == "depth":
         return sim1, geo1, depth1, info
     rng = np.random.default_rng(cfg.seed)
     x = update_trajectory(models, encoding, network_states(sim1), float(rng.standard_normal()))
-    x, moved = push_out_of_mesh(x, geo1.vertices, geo1.faces, cfg.ball.radius, geo1.floor)
+    # The launch is where the user threw from: G keeps it (in float32), the push-out never moves it.
+    x[0] = launch.position
+    x[1:], moved = push_out_of_mesh(x[1:], geo1.vertices, geo1.faces, cfg.ball.radius, geo1.floor)
     info["pushed_out_m"] = round(float(moved.max()), 4)
-    excess = energy_excess_of(x, geo1.gravity)
+    # Against the launch's energy: a correction faster than the throw from its first step gains too.
+    excess = energy_excess_of(x, geo1.gravity, launch)
     rise = float(excess.sum())
     info["energy_rise_J_per_kg"] = round(rise, 3)
     if cfg.resim == "full" and rise > ENERGY_RISE_LIMIT:
         # A ball cannot gain energy: past the point where G's correction starts to, it is not physical
         # (a throw unlike those G was trained on, say). Keep the motion up to there and simulate on.
-        keep = physical_prefix(excess)
+        keep = physical_prefix(excess, first=0)
         if keep < 3:
             info["fallback"] = (f"G's correction gains {rise:.2f} J/kg of energy from its start: the simulation "
                                 "on H's corrected depth is kept")
@@ -309,11 +416,21 @@ def resimulate(cfg: ShotConfig, rgb: np.ndarray, Kw: Intrinsics, depth: DepthMap
             info["fallback"] += f"; that failed ({exc}), so the simulation on H's corrected depth is kept"
             return sim1, geo1, depth1, info
         corrected = concat(corrected, tail)
+    if cfg.resim == "full":
+        # The mesh covers only the photo's view: a correction that takes the ball out past its border,
+        # where the simulation on the same scene stays in, has carried it off through an open edge
+        # (too fast, or pushed across the edge): that is not the scene's motion, so it is not shown.
+        out = leaves_view(corrected.position, geo1.vertices, cfg.ball.radius)
+        if out is not None and leaves_view(sim1.position, geo1.vertices, cfg.ball.radius) is None:
+            info["fallback"] = (info["fallback"] + "; then" if "fallback" in info else "G's correction") + (
+                f" carries the ball out of the scene's view at {corrected.t[out]:.2f} s, through an open edge of "
+                "the mesh, where the simulation on H's corrected depth stays in: that simulation is kept")
+            return sim1, geo1, depth1, info
     return corrected, geo1, depth1, info
 
 
 __all__ = ["ENERGY_RISE_LIMIT", "MODES", "ResimModels", "bounce_states", "concat", "continue_launch",
            "correct_depth_range", "corrected_trajectory", "energy_excess_of", "load_models", "models_available",
-           "network_states", "physical_prefix", "push_out_of_mesh", "rescale_depth", "rescale_depth_by_scale",
+           "leaves_view", "network_states", "on_open_edge", "physical_prefix", "push_out_of_mesh", "rescale_depth", "rescale_depth_by_scale",
            "rolling_orientation",
-           "resimulate", "update_trajectory"]
+           "resimulate", "starting_at", "update_trajectory"]

@@ -1,0 +1,191 @@
+"""The re-simulation's guards, on synthetic rooms with a stand-in for G: the launch is never moved,
+the energy check's reference is the launch, and a correction never carries the ball out through
+an open edge of the mesh (the escaping clip of the paper split's evaluation)."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from bouncecomp.camera import Intrinsics
+from bouncecomp.config import GeometrySettings, PhysicsSettings, ShotConfig
+from bouncecomp.depth.base import DepthMap
+from bouncecomp.geometry import scene_geometry
+from bouncecomp.physics import Launch, simulate
+from bouncecomp.resim import resimulate as rs
+from bouncecomp.resim.clip import HZ, T
+
+K = Intrinsics(fx=110.0, fy=110.0, cx=80.0, cy=60.0, width=160, height=120)
+CAMERA_HEIGHT = 1.2
+BACK_WALL = 4.0
+
+
+def room_depth(scale: float = 1.0) -> np.ndarray:
+    """(120, 160) float32 metres: a level floor CAMERA_HEIGHT below the camera and a wall facing it at
+    BACK_WALL, seen by K, every distance times ``scale``."""
+    v, u = np.mgrid[0:K.height, 0:K.width].astype(np.float64) + 0.5
+    y = (v - K.cy) / K.fy  # y down: the floor is where a ray meets y = CAMERA_HEIGHT first
+    with np.errstate(divide="ignore"):
+        floor = np.where(y > 1e-6, CAMERA_HEIGHT / y, np.inf)
+    return (np.minimum(floor, BACK_WALL) * scale).astype(np.float32)
+
+
+def geometry(z: np.ndarray):
+    return scene_geometry(z, np.ones(z.shape, bool), K, GeometrySettings(), ShotConfig().camera, seed=0)
+
+
+def config(mode: str = "full") -> ShotConfig:
+    return ShotConfig(resim=mode, physics=PhysicsSettings(duration=(T - 1) / HZ))
+
+
+@pytest.fixture
+def stand_ins(monkeypatch):
+    """resimulate without networks: H's range and G's output are whatever a test sets."""
+    from bouncecomp.depth import learned
+
+    state = {"range": None, "G": lambda x: x}
+    monkeypatch.setattr(learned, "weights_available", lambda: True)
+    monkeypatch.setattr(rs, "load_models", lambda folder=None: None)
+    monkeypatch.setattr(rs, "correct_depth_range", lambda models, enc, z, valid, x0: state["range"])
+    monkeypatch.setattr(rs, "update_trajectory", lambda models, enc, x, z: state["G"](np.array(x, np.float64)))
+    return state
+
+
+def throw(cfg, z, launch, state, z_range=None):
+    """The plain simulation on depth ``z``, then ``resimulate`` as the shot runs it."""
+    depth = DepthMap(z, np.ones(z.shape, bool), "metric", "learned")
+    geo = geometry(z)
+    sim, launch = simulate(geo, cfg.ball, cfg.surface, launch, cfg.physics)
+    state["range"] = z_range or (float(z.min()), float(z.max()))
+    rgb = np.zeros((K.height, K.width, 3), np.uint8)
+    final, geo1, _, info = rs.resimulate(cfg, rgb, K, depth, geo, launch, sim, encoding=np.zeros(8))
+    return launch, sim, final, geo1, info
+
+
+def test_the_launch_stays_where_it_was_thrown_from_when_the_corrected_room_encloses_it(stand_ins):
+    """H shrinks the room to half its size: its back wall (2 m) now stands in front of a throw
+    from 3 m. The corrected scene would have to move the start; the start is kept, exactly."""
+    cfg = config("full")
+    z = room_depth()
+    launch = Launch(np.array([0.1, 0.2, 3.0]), np.array([0.3, 0.0, -0.5]), np.zeros(3))
+    half = (float(z.min()) * 0.5, float(z.max()) * 0.5)
+    # The premise: the plain simulation starts at the launch, the corrected room's would not.
+    _, placed = simulate(geometry(rs.rescale_depth(z, *half).astype(np.float32)), cfg.ball, cfg.surface,
+                         launch, cfg.physics)
+    assert np.linalg.norm(placed.position - launch.position) > 0.5
+    stand_ins["G"] = lambda x: x + np.r_[0.0, np.full(len(x) - 1, 0.02)][:, None]  # G moves every later state
+    start, sim, final, geo1, info = throw(cfg, z, launch, stand_ins, half)
+    assert np.array_equal(start.position, launch.position)
+    assert np.array_equal(final.position[0], launch.position)
+    assert "encloses the launch" in info["depth_range"]
+    assert "depth_range_m" in info and np.array_equal(geo1.vertices, geometry(z).vertices)  # the room as it was
+    # Every mode starts there too.
+    for mode in ("depth", "traj"):
+        _, _, final, _, _ = throw(config(mode), z, launch, stand_ins, half)
+        assert np.array_equal(final.position[0], launch.position)
+
+
+def test_push_out_never_moves_the_first_state_even_inside_the_mesh(stand_ins):
+    """The launch sits 1 cm off the floor, well within the ball's radius: a push-out of state 0
+    would lift it; it is the launch, so it stays, and only the later states are pushed out."""
+    cfg = config("traj")
+    z = room_depth()
+    geo = geometry(z)
+    floor_y = CAMERA_HEIGHT  # where the level floor is below the camera
+    launch = Launch(np.array([0.0, floor_y - 0.01, 2.5]), np.array([0.4, 0.0, 0.0]), np.zeros(3))
+    sim = rs.Trajectory(np.arange(T) / HZ, np.tile(launch.position, (T, 1)), np.tile([0, 0, 0, 1.0], (T, 1)),
+                        np.zeros(T, bool), {})
+    depth = DepthMap(z, np.ones(z.shape, bool), "metric", "learned")
+    final, _, _, info = rs.resimulate(cfg, np.zeros((120, 160, 3), np.uint8), K, depth, geo, launch, sim,
+                                      encoding=np.zeros(8))
+    assert np.array_equal(final.position[0], launch.position)
+    assert info["pushed_out_m"] > 0.01  # the later states, as deep in the floor, were lifted
+    from bouncecomp.geometry import closest_points
+
+    _, d, _ = closest_points(geo.vertices, geo.faces, final.position[1:])
+    assert (d >= cfg.ball.radius - 1e-6).all() and closest_points(geo.vertices, geo.faces, launch.position)[1][0] < 0.02
+
+
+def test_energy_reference_is_the_launch_so_a_first_step_that_gains_is_caught():
+    """G's output flies at twice the launch speed from its first step on: measured against its own
+    first step (nets.energy_excess) it never gains; against the launch it gains at once."""
+    g = np.array([0.0, 9.81, 0.0])
+    launch = Launch(np.array([0.0, 0.0, 2.0]), np.array([0.5, -1.0, 0.0]), np.zeros(3))
+    n = 10  # 0.45 s, before it would reach a floor
+    t = np.arange(n)[:, None] / HZ
+    fast = launch.position + 2 * launch.velocity * t + 0.5 * g * t ** 2
+    true = launch.position + launch.velocity * t + 0.5 * g * t ** 2
+    assert rs.energy_excess_of(fast, g).max() == 0  # the old reference misses it
+    excess = rs.energy_excess_of(fast, g, launch)
+    # 0.5 (4 - 1) |v0|^2 = 1.875 J/kg more than the launch, less the tolerance (5% of 0.6 m of fall).
+    assert excess.shape == (n - 1,) and excess[0] > 1.0
+    assert rs.physical_prefix(excess, first=0) == 1
+    # The true flight gains nothing against its launch (chord energies fall 0.03 J/kg short of it).
+    assert rs.energy_excess_of(true, g, launch).max() == 0
+    assert rs.physical_prefix(rs.energy_excess_of(true, g, launch), first=0) == n
+
+
+def test_full_falls_back_when_gs_first_step_already_gains_energy(stand_ins):
+    """Through resimulate: G's correction jumps 15 cm sideways in its first step and then follows the
+    simulated path. Every interval after the first has less energy than that first one, so the old
+    check (against G's first step) passed it; against the launch it is caught at once."""
+    cfg = config("full")
+    z = room_depth()
+    launch = Launch(np.array([0.0, 0.3, 2.5]), np.array([0.6, -0.8, 0.0]), np.zeros(3))
+    jump = np.r_[0.0, np.full(T - 1, 0.15)][:, None] * np.array([1.0, 0.0, 0.0])
+    stand_ins["G"] = lambda x: x + jump
+    _, sim, final, _, info = throw(cfg, z, launch, stand_ins)
+    g = np.array([0.0, 9.81, 0.0])
+    assert rs.energy_excess_of(rs.network_states(sim) + jump, g).sum() <= rs.ENERGY_RISE_LIMIT  # the old check
+    assert info["energy_rise_J_per_kg"] > rs.ENERGY_RISE_LIMIT
+    assert "from its start" in info["fallback"]
+    np.testing.assert_array_equal(final.position, rs.starting_at(sim, launch).position)
+
+
+def test_a_correction_heading_out_through_an_open_edge_is_not_shown(stand_ins, monkeypatch):
+    """The escaping clip, in essentials: the mesh covers the photo's view and ends at its border; G's
+    correction carries the ball sideways out through the left border while the simulation on the
+    same scene stays in view. The guard holds even with the energy cut lifted."""
+    monkeypatch.setattr(rs, "ENERGY_RISE_LIMIT", np.inf)
+    cfg = config("full")
+    z = room_depth()
+    launch = Launch(np.array([0.0, 0.3, 2.5]), np.array([0.2, -0.5, 0.0]), np.zeros(3))
+    drift = np.linspace(0.0, -4.0, T)[:, None] * np.array([1.0, 0.0, 0.0])  # 4 m to the left in 1.45 s
+    stand_ins["G"] = lambda x: x + drift
+    _, sim, final, geo1, info = throw(cfg, z, launch, stand_ins)
+    assert rs.leaves_view(sim.position, geo1.vertices, cfg.ball.radius) is None  # the premise
+    assert rs.leaves_view(rs.network_states(sim) + drift, geo1.vertices, cfg.ball.radius) is not None
+    assert "out of the scene's view" in info["fallback"]
+    assert rs.leaves_view(final.position, geo1.vertices, cfg.ball.radius) is None
+    np.testing.assert_array_equal(final.position, rs.starting_at(sim, launch).position)
+    # A correction that stays in view is kept.
+    stand_ins["G"] = lambda x: x + 0.1 * drift
+    _, _, final, _, info = throw(cfg, z, launch, stand_ins)
+    assert "fallback" not in info and final.meta.get("stage") == "resim"
+
+
+def test_push_out_does_not_carry_a_state_across_an_open_edge():
+    """A strip of floor (y = 1, y down) ending at x = 1: a state beside its open edge, below the
+    floor's level, is on the far side of the nearest triangle, but not behind the surface. The old
+    rule put it on top of the floor (0.45 m away); now it stays, and one overlapping the edge is
+    moved only away from it."""
+    v = np.array([[-1, 1, 1], [1, 1, 1], [1, 1, 3], [-1, 1, 3]], float)
+    f = np.array([[0, 1, 2], [0, 2, 3]])
+    r = 0.05
+    beside = np.array([[1.3, 1.3, 2.0]])  # 0.42 m from the edge x = 1, 0.3 m below the floor's level
+    out, moved = rs.push_out_of_mesh(beside, v, f, r)
+    assert moved[0] == 0 and np.array_equal(out, beside)
+    touching = np.array([[1.03, 1.01, 2.0]])  # 3.2 cm from the edge: overlaps it
+    out, moved = rs.push_out_of_mesh(touching, v, f, r)
+    d = out[0] - np.array([1.0, 1.0, 2.0])
+    assert np.linalg.norm(d) == pytest.approx(r) and d[0] > 0 and d[1] > 0  # away, not across
+    # Inside the strip, the far side is still behind the surface and is pushed out as before.
+    out, _ = rs.push_out_of_mesh(np.array([[0.0, 1.2, 2.0]]), v, f, r)
+    assert out[0, 1] == pytest.approx(1 - r)
+
+
+def test_on_open_edge_tells_border_edges_from_inner_ones():
+    v = np.array([[-1, 1, 1], [1, 1, 1], [1, 1, 3], [-1, 1, 3]], float)
+    f = np.array([[0, 1, 2], [0, 2, 3]])
+    pts = np.array([[1.0, 1.0, 2.0], [0.0, 1.0, 2.0], [0.5, 1.0, 1.5]])  # border x = 1, diagonal, inside
+    tris = f[[0, 0, 0]]
+    assert rs.on_open_edge(f, tris, v[tris], pts).tolist() == [True, False, False]
