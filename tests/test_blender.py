@@ -59,6 +59,10 @@ def test_blender_imports_the_usd_with_the_ball_and_camera_of_trajectory_json(tmp
     assert report["import"] == ["FINISHED"], report
     assert report.get("ball") and report.get("camera"), f"ball or camera not imported: {report['objects']}"
     assert (report["frame_start"], report["frame_end"]) == (frames[0]["frame"], frames[-1]["frame"])
+    # the lens reads in millimetres: fx x 36 / width on the 36 mm wide film back
+    K = traj["intrinsics"]
+    assert report["camera"]["sensor_width"] == pytest.approx(36.0, rel=1e-4)
+    assert report["camera"]["lens"] == pytest.approx(K["fx"] * 36.0 / K["width"], rel=1e-4)
 
     floor = traj["floor"]
     world = world_frame(np.array(traj["gravity"]),

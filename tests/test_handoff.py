@@ -95,6 +95,20 @@ def _points_in_view(K: Intrinsics, n: int = 50) -> np.ndarray:
 # ---------------------------------------------------------------------------
 # USD
 # ---------------------------------------------------------------------------
+def test_usd_lens_is_in_tenths_of_a_scene_unit_as_the_schema_says(stage, written):
+    """With metres, 0.1 unit = 100 mm: a reader following the schema (Blender, Houdini) gets the
+    shot's lens in millimetres back."""
+    from bouncecomp.export.world import film_back
+
+    shot = written[0]
+    cam = UsdGeom.Camera(stage.GetPrimAtPath("/World/Camera"))
+    film = film_back(shot.intrinsics)
+    tenth_mm = 0.1 * UsdGeom.GetStageMetersPerUnit(stage) * 1000.0
+    assert cam.GetFocalLengthAttr().Get() * tenth_mm == pytest.approx(film.focal_mm, rel=1e-6)
+    assert cam.GetHorizontalApertureAttr().Get() * tenth_mm == pytest.approx(36.0, rel=1e-6)
+    assert cam.GetVerticalApertureAttr().Get() * tenth_mm == pytest.approx(film.vertical_aperture_mm, rel=1e-6)
+
+
 def test_usd_stage_is_upright_metres_and_spans_the_frame_numbers(stage, written):
     shot, _, rec = written
     assert UsdGeom.GetStageUpAxis(stage) == UsdGeom.Tokens.y

@@ -70,6 +70,11 @@ def cluster_mesh(vertices: np.ndarray, faces: np.ndarray, max_triangles: int = M
         cell *= 1.25
 
 
+METERS_PER_UNIT = 1.0
+LENS_UNITS_PER_MM = 1e-3 / (0.1 * METERS_PER_UNIT)
+"""USD camera lens values (tenths of a scene unit) per millimetre."""
+
+
 def _matrix(Gf, m: np.ndarray):
     """A column-vector (4, 4) transform -> Gf.Matrix4d (USD multiplies row vectors: the transpose)."""
     return Gf.Matrix4d(*[float(x) for x in np.asarray(m, dtype=np.float64).T.ravel()])
@@ -86,7 +91,7 @@ def write_usd(shot, path: Path) -> dict:
 
     stage = Usd.Stage.CreateNew(str(path))
     UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
-    UsdGeom.SetStageMetersPerUnit(stage, 1.0)
+    UsdGeom.SetStageMetersPerUnit(stage, METERS_PER_UNIT)
     stage.SetTimeCodesPerSecond(fps)
     stage.SetFramesPerSecond(fps)
     stage.SetStartTimeCode(start)
@@ -101,11 +106,14 @@ def write_usd(shot, path: Path) -> dict:
     film = film_back(K)
     cam = UsdGeom.Camera.Define(stage, "/World/Camera")
     cam.CreateProjectionAttr(UsdGeom.Tokens.perspective)
-    cam.CreateFocalLengthAttr(film.focal_mm)
-    cam.CreateHorizontalApertureAttr(film.horizontal_aperture_mm)
-    cam.CreateVerticalApertureAttr(film.vertical_aperture_mm)
-    cam.CreateHorizontalApertureOffsetAttr(film.horizontal_offset_mm)
-    cam.CreateVerticalApertureOffsetAttr(film.vertical_offset_mm)
+    # UsdGeomCamera's lens and film back are in tenths of a scene unit (millimetres only when a
+    # unit is a centimetre); Blender and Houdini read them so. With metres: millimetres / 100.
+    lens = LENS_UNITS_PER_MM
+    cam.CreateFocalLengthAttr(film.focal_mm * lens)
+    cam.CreateHorizontalApertureAttr(film.horizontal_aperture_mm * lens)
+    cam.CreateVerticalApertureAttr(film.vertical_aperture_mm * lens)
+    cam.CreateHorizontalApertureOffsetAttr(film.horizontal_offset_mm * lens)
+    cam.CreateVerticalApertureOffsetAttr(film.vertical_offset_mm * lens)
     cam.CreateClippingRangeAttr(Gf.Vec2f(0.01, 10000.0))
     cam.AddTransformOp().Set(_matrix(Gf, world.camera_matrix))
     prim = cam.GetPrim()
