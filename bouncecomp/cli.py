@@ -152,6 +152,7 @@ def _shot_options(
     video: Annotated[Optional[bool], typer.Option("--video/--no-video", help="Write <stem>.mp4.")] = None,
     frames: Annotated[Optional[bool], typer.Option("--frames/--no-frames", help="Write the PNG sequences.")] = None,
     debug: Annotated[bool, typer.Option(help="Also write scene.ply and a coloured depth preview.")] = False,
+    cache: Annotated[Optional[bool], typer.Option("--cache/--no-cache", help="Read and keep the photo's scene (camera, depth, geometry) in the scene cache, so the next throw into it skips those stages; the shot is the same either way. Folder: $BOUNCECOMP_CACHE, else $XDG_CACHE_HOME/bouncecomp, else ~/.cache/bouncecomp [default: on].")] = None,
 ) -> None:
     """Every option of a shot, defined once: ``render`` and ``batch`` both take them."""
 
@@ -253,7 +254,7 @@ def render_cmd(
             err.print(f"[bold]bouncecomp[/] {photo}")
         folders = []
         for k, vcfg in enumerate(variant_configs(cfg, shot["variants"]), start=1):
-            result = compose(photo, vcfg, on_stage=on_stage)
+            result = compose(photo, vcfg, on_stage=on_stage, cache=shot["cache"] is not False)
             for note in result.notes:
                 logging.getLogger("bouncecomp").info(note)
             name = f"{result.stem}_v{k}" if shot["variants"] > 1 else None
@@ -265,6 +266,7 @@ def render_cmd(
         "camera": result.camera.to_dict(), "gravity_source": result.geometry.gravity_source,
         "bounces": [round(float(result.trajectory.t[i]), 4) for i in result.trajectory.bounces()],
         "timings_s": {k: round(v, 4) for k, v in result.timings.items()}, "notes": result.notes,
+        "scene_cache": result.scene_cache,
     }
     if as_json:
         out.print_json(json.dumps(summary))
@@ -479,7 +481,7 @@ def study_make_cmd(
             cfg, photo = build_config(shot, photo)
             pair = []
             for mode in modes:
-                result = compose(photo, replace(cfg, resim=mode))
+                result = compose(photo, replace(cfg, resim=mode), cache=shot["cache"] is not False)
                 folder = write_shot(result, out_dir / "renders" / mode)
                 pair.append(folder / f"{result.stem}.mp4")
                 err.print(f"  [green]✓[/] {photo.name} {STUDY_METHODS[mode]}")
@@ -619,7 +621,8 @@ def batch_cmd(
             batch.print_plan(plan, out)
             return
         summary = batch.run_batch(plan, runner,
-                                  reporter=None if quiet else batch.ProgressReporter(err, len(plan.run)))
+                                  reporter=None if quiet else batch.ProgressReporter(err, len(plan.run)),
+                                  cache=shot["cache"] is not False)
     except typer.BadParameter:
         raise
     except KeyboardInterrupt:  # while reading the photos; run_batch reports an interrupted run itself

@@ -3,7 +3,8 @@
 Every stage is a plain function of arrays and small dataclasses; this module
 only passes their outputs along, times them and collects the notes for the log.
 Nothing here touches the disk except reading the photo (and a depth file when
-asked); writing is export's job.
+asked), and the scene cache when ``compose(..., cache=True)`` asks for it
+(cache.py); writing the shot is export's job.
 """
 from __future__ import annotations
 
@@ -68,6 +69,10 @@ class Shot:
     """What re-simulation did: mode, corrected depth range, how far the ball was pushed out of the mesh."""
     timings: dict[str, float] = field(default_factory=dict)
     notes: list[str] = field(default_factory=list)
+    scene_cache: str = "off"
+    """Where the scene came from: "hit" (the scene cache), "stored" / "miss" (estimated, and stored or
+    not), "off" (estimated, the cache not asked); see cache.cached_scene. Not an output: the shot is
+    the same bytes either way."""
 
     @property
     def stem(self) -> str:
@@ -248,6 +253,8 @@ class Scene:
     encoding: Optional[np.ndarray] = None
     """(C,) float32: the learned depth network's image encoding of ``work``, from the same pass as the
     depth (None with another backend); the re-simulation networks read it."""
+    cache: str = "off"
+    """"hit" when read from the scene cache, else how it was estimated (see cache.cached_scene)."""
 
 
 SCENE_SETTINGS = ("camera", "depth", "geometry", "seed")
@@ -358,7 +365,8 @@ def throw_into(scene: Scene, config: ShotConfig, *, world: Optional[World] = Non
     frames = final.frames(fps, cfg.physics.duration)
     sim_frames = simulated.frames(fps, cfg.physics.duration)
     return Shot(cfg, scene.photo, scene.intrinsics, depth, Kw, scene.depth_backend, geo, scene.camera, launch,
-                simulated, final, frames, sim_frames, resim=resim_info, timings=timings, notes=notes)
+                simulated, final, frames, sim_frames, resim=resim_info, timings=timings, notes=notes,
+                scene_cache=scene.cache)
 
 
 def render_shot(shot: Shot, *, on_stage: Optional[StageCallback] = None) -> Shot:
@@ -372,15 +380,22 @@ def render_shot(shot: Shot, *, on_stage: Optional[StageCallback] = None) -> Shot
 
 
 def compose(photo: str | Path | Photo, config: Optional[ShotConfig] = None, *,
-            on_stage: Optional[StageCallback] = None, render: bool = True) -> Shot:
+            on_stage: Optional[StageCallback] = None, render: bool = True, cache: bool = False) -> Shot:
     """Run every stage of one shot in memory and return the Shot.
 
     ``on_stage(name, seconds)`` is called as each stage finishes (for progress display).
     ``render=False`` stops after the trajectory (no ball frames), for callers that only
-    need the motion.
+    need the motion. ``cache=True`` takes the scene from the per-photo scene cache when it
+    is there and stores it when not (``cache.cached_scene``; the shot is the same bytes).
     """
     cfg = (config or ShotConfig()).validate()
-    shot = throw_into(estimate_scene(photo, cfg, on_stage=on_stage), cfg, on_stage=on_stage)
+    if cache:
+        from .cache import cached_scene
+
+        scene = cached_scene(photo, cfg, on_stage=on_stage)
+    else:
+        scene = estimate_scene(photo, cfg, on_stage=on_stage)
+    shot = throw_into(scene, cfg, on_stage=on_stage)
     return render_shot(shot, on_stage=on_stage) if render else shot
 
 

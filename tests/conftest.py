@@ -56,6 +56,31 @@ def floor_depth(small_K):
     return plane_depth(small_K, (0.0, -1.0, 0.0), 1.5)
 
 
+@pytest.fixture(scope="session", autouse=True)
+def _private_scene_cache(tmp_path_factory):
+    """No test, fixture or subprocess they start reads or writes the user's scene cache: it points at
+    a folder of this session (``_own_scene_cache`` then gives each test its own)."""
+    import os
+
+    saved = {k: os.environ.get(k) for k in ("BOUNCECOMP_CACHE", "BOUNCECOMP_CACHE_SIZE")}
+    os.environ["BOUNCECOMP_CACHE"] = str(tmp_path_factory.mktemp("scene-cache"))
+    os.environ.pop("BOUNCECOMP_CACHE_SIZE", None)
+    yield
+    for k, v in saved.items():
+        if v is None:
+            os.environ.pop(k, None)
+        else:
+            os.environ[k] = v
+
+
+@pytest.fixture(autouse=True)
+def _own_scene_cache(_private_scene_cache, tmp_path_factory, monkeypatch):
+    """Each test starts with an empty scene cache: a scene one test stored (perhaps with a stage
+    monkeypatched) is never another test's. Within a test a second shot of a photo hits, as for a user."""
+    monkeypatch.setenv("BOUNCECOMP_CACHE", str(tmp_path_factory.mktemp("scene-cache")))
+    yield
+
+
 @pytest.fixture(autouse=True)
 def _quiet_gl(monkeypatch):
     # Tests must not depend on the developer's GL choice.

@@ -51,13 +51,14 @@ class _WarningCollector(logging.Handler):
 _collector = _WarningCollector()
 
 
-def render_one(job: Job, out_root: str) -> dict:
+def render_one(job: Job, out_root: str, cache: bool = True) -> dict:
     """Compose and write one shot in this (worker) process; returns ``{"ok", "seconds", "reason", "warnings"}``.
 
     A failure is returned as data, never raised: one bad photo must not stop a
     worker that has many more to do. The worker's warnings (logging and
     ``warnings``) go to the collector only, so a local worker never writes over
-    the parent's live display.
+    the parent's live display. ``cache``: take the scene from the scene cache and keep
+    it there (False: ``--no-cache``).
     """
     from ..export import write_shot
     from ..pipeline import compose
@@ -69,7 +70,7 @@ def render_one(job: Job, out_root: str) -> dict:
     t0 = time.perf_counter()
     reason = ""
     try:
-        shot = compose(photo, replace(job.config, photo=photo))
+        shot = compose(photo, replace(job.config, photo=photo), cache=cache)
         write_shot(shot, out_root, name=job.name)
     except Exception as exc:  # noqa: BLE001 - the shot's boundary: recorded in failures.json, the batch goes on
         reason = failure_reason(exc)
@@ -122,7 +123,7 @@ class _Reporter(Protocol):
     def finished(self, outcome: Outcome) -> None: ...
 
 
-def run_batch(plan: Plan, pool: Pool, *, reporter: Optional[_Reporter] = None) -> BatchSummary:
+def run_batch(plan: Plan, pool: Pool, *, reporter: Optional[_Reporter] = None, cache: bool = True) -> BatchSummary:
     """Render the plan's jobs on ``pool`` (:func:`~bouncecomp.workers.make_pool`), recording each result as
     it arrives.
 
@@ -130,7 +131,8 @@ def run_batch(plan: Plan, pool: Pool, *, reporter: Optional[_Reporter] = None) -
     worker reports it; ``OUT/failures.json`` lists the failures of this run,
     the latest one (a run retries every earlier failure, so an older list is
     deleted when the run starts; no failures, no file). On Ctrl-C the workers are stopped, what
-    finished is kept and the summary comes back with ``interrupted`` set.
+    finished is kept and the summary comes back with ``interrupted`` set. ``cache``: as
+    :func:`render_one`'s.
     """
     out_root = plan.out_root
     try:
@@ -170,7 +172,7 @@ def run_batch(plan: Plan, pool: Pool, *, reporter: Optional[_Reporter] = None) -
         try:
             with reporter, pool:
                 if plan.run:
-                    for finished in pool.run(partial(render_one, out_root=str(out_root)), plan.run,
+                    for finished in pool.run(partial(render_one, out_root=str(out_root), cache=cache), plan.run,
                                              recycle_after=RECYCLE_AFTER, on_start=reporter.started):
                         record(_outcome(finished))
         except KeyboardInterrupt:

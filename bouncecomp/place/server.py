@@ -46,12 +46,13 @@ from urllib.parse import parse_qs, urlsplit
 
 import numpy as np
 
+from ..cache import cached_scene
 from ..camera import project
 from ..config import ShotConfig, preset_names
 from ..errors import BouncecompError, InputError
 from ..export import check_output_root, write_shot
 from ..physics import World
-from ..pipeline import Shot, estimate_scene, render_shot, throw_into
+from ..pipeline import Shot, render_shot, throw_into
 
 log = logging.getLogger("bouncecomp")
 
@@ -170,7 +171,9 @@ class PlaceSession:
         if options.get("ball") and options["ball"] not in self.balls:
             self.balls.append(options["ball"])  # a .toml file given on the command line
         self.initial = self._initial_throw(options)
-        self.scene = estimate_scene(self.photo, self.base_config, on_stage=on_stage)
+        # Through the scene cache (unless --no-cache): placing a throw into a photo again starts at once.
+        self.scene = cached_scene(self.photo, self.base_config, use_cache=options.get("cache") is not False,
+                                  on_stage=on_stage)
         self.token = secrets.token_urlsafe(24)
         self._physics = threading.Lock()  # pybullet, torch and the shared World: one throw at a time
         self._world = World(self.scene.geometry, self.base_config.physics)
