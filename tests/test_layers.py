@@ -15,7 +15,8 @@ ABOVE = ("bouncecomp.synth", "bouncecomp.evaluate", "bouncecomp.training", "boun
          "bouncecomp.place")
 STAGES = ("bouncecomp.calibrate", "bouncecomp.depth", "bouncecomp.depth.learned", "bouncecomp.depth.net",
           "bouncecomp.depth.prior", "bouncecomp.depth.file", "bouncecomp.geometry", "bouncecomp.physics",
-          "bouncecomp.resim.resimulate", "bouncecomp.render.ball", "bouncecomp.export", "bouncecomp.pipeline")
+          "bouncecomp.resim.resimulate", "bouncecomp.render.ball", "bouncecomp.export", "bouncecomp.pipeline",
+          "bouncecomp.cache")
 
 
 def _loaded_after(code: str) -> list[str]:
