@@ -410,3 +410,22 @@ def test_batch_shares_the_scene_of_one_photo_and_honours_no_cache(photo, tmp_pat
     again = render_one(job, str(tmp_path / "again"), cache=True)
     assert on["ok"] and again["ok"] and len(_entries(folder)) == 1
     assert _files(tmp_path / "again" / "room") == _files(tmp_path / "off" / "room")
+
+
+def test_place_starts_from_the_cached_scene_and_honours_no_cache(photo, tmp_path, folder):
+    from bouncecomp.cli import _SHOT_PARAMS, build_config
+    from bouncecomp.place.server import PlaceSession, command_line
+
+    def session(**given):
+        opts = {p.name: p.default for p in _SHOT_PARAMS} | {"depth_backend": "prior", "resim": "off", **given}
+        s = PlaceSession(photo, opts, lambda o: build_config(o, photo)[0], tmp_path / "out")
+        s.close()
+        return s
+
+    off = session(cache=False)
+    assert off.scene.cache == "off" and list(cache.cache_dir().rglob("*")) == []
+    assert "--no-cache" in command_line(photo, tmp_path / "out", off.shot_options({}))  # the page's command line
+    assert session().scene.cache == "stored"
+    again = session()
+    assert again.scene.cache == "hit"
+    _assert_same_scene(again.scene, off.scene)
