@@ -153,6 +153,7 @@ def _shot_options(
     frames: Annotated[Optional[bool], typer.Option("--frames/--no-frames", help="Write the PNG sequences.")] = None,
     debug: Annotated[bool, typer.Option(help="Also write scene.ply and a coloured depth preview.")] = False,
     preview: Annotated[Optional[bool], typer.Option("--preview/--no-preview", help="Only the strobe still and trajectory.json (and shot.toml), rendering only the frames the strobe shows: for placing a throw; --no-preview turns a preview's shot.toml back into the full shot [default: off].")] = None,
+    cache: Annotated[Optional[bool], typer.Option("--cache/--no-cache", help="Read and keep the photo's scene (camera, depth, geometry) in the scene cache, so the next throw into it skips those stages; the shot is the same either way. Folder: $BOUNCECOMP_CACHE, else $XDG_CACHE_HOME/bouncecomp, else ~/.cache/bouncecomp [default: on].")] = None,
 ) -> None:
     """Every option of a shot, defined once: ``render`` and ``batch`` both take them."""
 
@@ -271,7 +272,7 @@ def render_cmd(
             err.print(f"[bold]bouncecomp[/] {photo}")
         folders = []
         for k, vcfg in enumerate(variant_configs(cfg, shot["variants"]), start=1):
-            result = compose(photo, vcfg, on_stage=on_stage, render=False)
+            result = compose(photo, vcfg, on_stage=on_stage, render=False, cache=shot["cache"] is not False)
             for note in result.notes:
                 logging.getLogger("bouncecomp").info(note)
             name = f"{result.stem}_v{k}" if shot["variants"] > 1 else None
@@ -284,6 +285,7 @@ def render_cmd(
         "intrinsics": result.intrinsics.to_dict(), "camera": result.camera.to_dict(), "gravity_source": result.geometry.gravity_source,
         "bounces": [round(float(result.trajectory.t[i]), 4) for i in result.trajectory.bounces()],
         "timings_s": {k: round(v, 4) for k, v in result.timings.items()}, "notes": result.notes,
+        "scene_cache": result.scene_cache,
     }
     if as_json:
         out.print_json(json.dumps(summary))
@@ -500,7 +502,7 @@ def study_make_cmd(
                 raise InputError("a study is made of the shots' videos: it cannot use --preview")
             pair = []
             for mode in modes:
-                result = compose(photo, replace(cfg, resim=mode))
+                result = compose(photo, replace(cfg, resim=mode), cache=shot["cache"] is not False)
                 folder = write_shot(result, out_dir / "renders" / mode)
                 pair.append(folder / f"{result.stem}.mp4")
                 err.print(f"  [green]✓[/] {photo.name} {STUDY_METHODS[mode]}")
@@ -640,7 +642,8 @@ def batch_cmd(
             batch.print_plan(plan, out)
             return
         summary = batch.run_batch(plan, runner,
-                                  reporter=None if quiet else batch.ProgressReporter(err, len(plan.run)))
+                                  reporter=None if quiet else batch.ProgressReporter(err, len(plan.run)),
+                                  cache=shot["cache"] is not False)
     except typer.BadParameter:
         raise
     except KeyboardInterrupt:  # while reading the photos; run_batch reports an interrupted run itself
