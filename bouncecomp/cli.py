@@ -257,10 +257,9 @@ def render_cmd(
     _setup_logging(quiet or as_json)
     with _boundary("nothing was written"):
         from .export import check_exports, check_output_root, write_shot
-        from .pipeline import compose, prefetch, render_frames
+        from .pipeline import compose, render_frames
 
         cfg, photo = build_config(shot, photo)
-        prefetch(cfg)
         check_output_root(out_dir)
         check_exports(cfg.export)
 

@@ -9,7 +9,6 @@ asked), and the scene cache when ``compose(..., cache=True)`` asks for it
 from __future__ import annotations
 
 import logging
-import threading
 import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -20,8 +19,8 @@ import numpy as np
 from .camera import Intrinsics
 from .calibrate import Calibration, calibrate, down_from_angles
 from .config import CameraSettings, ShotConfig
-from .depth import DepthMap, resolve_name, select_backend
-from .errors import BouncecompError, InputError
+from .depth import DepthMap, select_backend
+from .errors import InputError
 from .geometry import SceneGeometry, Upright, scene_geometry
 from .image import Photo, load_photo, photo_intrinsics, working_copy
 from .physics import Launch, World, resolve_throw, simulate
@@ -108,34 +107,6 @@ class Shot:
 
         shadow = self.shadow[i] if i < len(self.shadow) else ShadowCrop.empty()
         return composite_frame(self.photo.rgb, self.ball[i], shadow)
-
-
-def prefetch(cfg: ShotConfig) -> threading.Thread:
-    """Start importing, on a background thread, the heavy libraries this shot will need, in the order
-    it needs them: SciPy's optimiser (the calibration), torch with the depth network (the learned
-    backend, re-simulation), then pyrender (the render). Returns the started thread.
-
-    A cold shot spends about as long importing as computing; much of its early work (decoding the
-    photo, the line detector, the network's forward pass, ffmpeg) runs outside the GIL, so the
-    imports go on beside it. The stages import as they always did; Python's import lock makes them
-    wait for a module the thread is still loading. A failure here is dropped: the stage that needs
-    the library then meets it again and reports it as it would have.
-    """
-    def imports() -> None:
-        try:
-            if cfg.camera.calibrate:
-                import scipy.optimize  # noqa: F401 - the lines' refinement, needed first
-            if cfg.resim != "off" or resolve_name(cfg.depth.backend) == "learned":
-                from .depth import net  # noqa: F401 - torch
-            from .render.context import import_pyrender
-
-            import_pyrender(cfg.render.platform)
-        except (ImportError, OSError, BouncecompError):  # reported by the stage that needs it (see above)
-            pass
-
-    thread = threading.Thread(target=imports, name="bouncecomp-prefetch", daemon=True)
-    thread.start()
-    return thread
 
 
 def _check_throw_fits(cfg: ShotConfig, photo: Photo) -> None:

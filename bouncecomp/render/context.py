@@ -71,7 +71,6 @@ import json
 import os
 import subprocess
 import sys
-import threading
 from importlib import metadata
 from typing import Any
 
@@ -92,9 +91,6 @@ _PYOPENGL_HINT = ("pyrender pins PyOpenGL 3.1.0, which cannot make an offscreen 
                   "`pip install 'PyOpenGL>=3.1.7'` and install pyrender with `pip install --no-deps pyrender`.")
 
 _state: dict[str, Any] = {"platform": None, "renderer": None, "pyrender": None}
-_import_lock = threading.Lock()
-"""Held while a platform is chosen and pyrender imported: the shot may start that on a background
-thread (``pipeline.prefetch``) while its first frame waits for it."""
 
 
 # ---------------------------------------------------------------------------
@@ -156,13 +152,7 @@ def import_pyrender(setting: str = "auto"):
     ``setting`` is ``RenderSettings.platform`` ("auto", "egl", "osmesa"); the
     environment overrides it. Raises BackendUnavailable with the fix when no
     platform works or when a different platform was already committed to.
-    Safe to call from several threads (one chooses, the others wait).
     """
-    with _import_lock:
-        return _import_pyrender(setting)
-
-
-def _import_pyrender(setting: str):
     if _state["pyrender"] is not None:
         want = requested_platform(setting)
         if want not in ("auto", _state["platform"]):
