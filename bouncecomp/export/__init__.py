@@ -491,13 +491,12 @@ def _sequence(pass_name: str, pattern: str, first: int, count: int, **info) -> d
             "frame_count": count, **info}
 
 
-def _write_frames(shot, tmp: Path, stem: str, frames: Iterable[int]) -> list[dict]:
-    """Stream every frame to every per-frame output as ``frames`` yields its index (the frame's layers
-    are then in ``shot.ball`` and ``shot.shadow``); return the outputs' "outputs" entries."""
+def _write_frames(shot, tmp: Path, stem: str, frames: Iterable[int], n: int) -> list[dict]:
+    """Stream the ``n`` frames to every per-frame output as ``frames`` yields their indices (a frame's
+    layers are then in ``shot.ball`` and ``shot.shadow``); return the outputs' "outputs" entries."""
     ex = shot.config.export
     K = shot.intrinsics
     W, H = K.width, K.height
-    n = len(shot.frames)
     start, bits = ex.start_frame, ex.bit_depth
     if not n or not (ex.frames or ex.video or ex.exr or ex.prores or ex.gif):
         return []
@@ -674,8 +673,10 @@ def write_shot(shot, out_root: str | Path, *, name: str | None = None,
         preview = cfg.export.preview
         if not preview:
             check_exports(cfg.export)  # fail before any frame is made, with the install hint
-        frames = iter(range(len(shot.ball)) if frames is None else frames)
-        outputs = [] if preview else _write_frames(shot, tmp, stem, frames)
+        # Rendered already (the frames its layers hold), or rendered as it is written (all of them).
+        count = len(shot.ball) if frames is None else len(shot.frames)
+        frames = iter(range(count) if frames is None else frames)
+        outputs = [] if preview else _write_frames(shot, tmp, stem, frames, count)
         for _ in frames:  # a shot without per-frame outputs (a preview) is still rendered, for its strobe
             pass
         if cfg.export.strobe and shot.ball:
