@@ -378,6 +378,7 @@ def train_resim_cmd(
     lr: Annotated[float, typer.Option(help="Adam learning rate.")] = 2e-4,
     baselines: Annotated[bool, typer.Option("--baselines", help="Also train the 2D and 3D regression baselines.")] = False,
     keep: Annotated[str, typer.Option(help="best (the epoch with the lowest validation L2 of G) or last.")] = "best",
+    scene: Annotated[str, typer.Option(help="Which annotation to learn from: raw (X0 on the estimated depth as it is) or product (X0 in the scene a shot builds; `dataset annotate --scene product`).")] = "raw",
     energy_weight: Annotated[Optional[float], typer.Option(help="Weight of a penalty on every rise of the ball's energy in G's output (not in the paper; 0 = the paper's loss). Default: the shipped networks' weight.")] = None,
     device: Annotated[str, typer.Option(help="auto (CUDA when present), cpu or cuda.")] = "auto",
     work: Annotated[Path, typer.Option(help="Checkpoint, CSV log and plots; re-running resumes from here.")] = Path("runs/resim"),
@@ -389,6 +390,9 @@ def train_resim_cmd(
 
         if keep not in ("best", "last"):
             raise InputError(f"--keep must be best or last, got {keep!r}")
+        from .synth.dataset import annotation_name
+
+        annotation_name("learned", scene)  # an unknown --scene is one line here, before any data is read
         if energy_weight is None:
             energy_weight = ResimTrainSettings.energy_weight
         if not energy_weight >= 0:
@@ -399,7 +403,8 @@ def train_resim_cmd(
                             "--epochs", str(epochs), "--batch-size", str(batch_size), "--lr", str(lr),
                             "--device", device] + (["--baselines"] if baselines else [])
                            + (["--keep", keep] if keep != "best" else [])
-                           + ["--energy-weight", f"{energy_weight:g}"])
+                           + ["--energy-weight", f"{energy_weight:g}"]
+                           + (["--scene", scene] if scene != "raw" else []))
 
         def report(r: dict) -> None:
             if r["epoch"] % 10 == 0 or r["epoch"] == epochs:
@@ -407,7 +412,7 @@ def train_resim_cmd(
                           f" (uncorrected {r['val_x0_l2']:.4f})  H {r['h_loss']:.4f}  {r['seconds']:.2f} s")
 
         result = train_from_dataset(data, work_dir=work, out=models, settings=settings, command=command,
-                                    on_epoch=report)
+                                    on_epoch=report, scene=scene)
     err.print("[bold green]done[/] " + ", ".join(result["paths"]))
     out.print_json(json.dumps(result["card"]["validation"]))
 
@@ -423,6 +428,7 @@ def eval_cmd(
     n_boot: Annotated[int, typer.Option(help="Bootstrap resamples per interval.")] = 1000,
     workers: Annotated[int, typer.Option("--workers", "-j", help="Processes scoring samples (the numbers do not depend on it).")] = 1,
     nyu: Annotated[Optional[Path], typer.Option(help="Also the real-depth comparison on these NYU RGB-D samples (rgb_*.jpg, depth_*.png).")] = None,
+    scene: Annotated[str, typer.Option(help="Which annotation to score on: raw (X0 on the estimated depth as it is) or product (the scene a shot builds, held upright to the lines; the networks then run as in a shot).")] = "raw",
 ) -> None:
     _setup_logging(False)
     with _boundary("no results were written"):
@@ -430,7 +436,7 @@ def eval_cmd(
 
         from .evaluate import table1
 
-        settings = table1.EvalSettings(split=split, limit=limit, n_boot=n_boot, workers=workers)
+        settings = table1.EvalSettings(split=split, limit=limit, n_boot=n_boot, workers=workers, scene=scene)
         with Progress(console=err, transient=True) as bar:
             task = bar.add_task(f"eval {split}", total=None)
             result = table1.evaluate(data, out_dir, settings,
@@ -693,14 +699,15 @@ def dataset_annotate_cmd(
     depth_backend: Annotated[str, typer.Option(help="Depth backend: prior, hf or learned (file has no per-sample files).")] = "prior",
     depth_model: Annotated[Optional[str], typer.Option(help="Local folder or hub id of a transformers depth model (hf).")] = None,
     workers: Annotated[int, typer.Option("--workers", "-j", help="Worker processes.")] = 1,
+    scene: Annotated[str, typer.Option(help="raw (X0 on the estimated depth as it is, in annot/<backend>/) or product (X0 in the scene a shot builds: the floor held upright to the photo's gravity, the depth made consistent with it; in annot/<backend>-product/).")] = "raw",
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
 ) -> None:
     from .synth.dataset import annotate
 
     s = _dataset_call(annotate, folder, depth_backend=depth_backend, model=depth_model, workers=workers,
-                      progress=not quiet)
-    err.print(f"[bold green]done[/] {s['backend']}: {s['simulated']} of {s['samples']} throws simulated on the "
-              f"estimated depth -> {s['out']}/")
+                      progress=not quiet, scene=scene)
+    err.print(f"[bold green]done[/] {s['backend']} ({s['scene']} scene): {s['simulated']} of {s['samples']} throws "
+              f"simulated on the estimated depth -> {s['out']}/")
 
 
 @dataset_app.command("show", help="Write a contact sheet of random samples with their trajectories (warm = early, "

@@ -191,6 +191,24 @@ def _consistent(depth: DepthMap, geo: SceneGeometry) -> DepthMap:
     return replace(depth, z=geo.depth_z, source=f"{depth.source}, made consistent with the upright floor")
 
 
+def build_geometry(depth: DepthMap, Kw: Intrinsics, cfg: ShotConfig, camera: CameraSettings,
+                   upright: Optional[Upright], *, measured: bool) -> tuple[SceneGeometry, DepthMap]:
+    """The geometry stage of a shot: the backend's depth (at the processed size, intrinsics ``Kw``) ->
+    the scene mesh, floor and gravity, and the depth made consistent with that floor.
+
+    ``camera`` is the shot's camera with pitch and roll as used (``CameraUsed.settings``), ``upright``
+    gravity from the lines or the user (None: the depth's floor decides), ``measured`` whether the depth
+    is a measurement (``--depth``: its floor is trusted and the map kept). ``cfg`` gives the geometry
+    settings (the scale rule), the camera height, gravity's magnitude and the RANSAC seed. The
+    annotation of the re-simulation networks' training data (``dataset annotate --scene product``)
+    builds its scenes with this too, so that they learn on the scene a shot bounces in.
+    """
+    geo = scene_geometry(depth.z, depth.valid, Kw, cfg.geometry, camera, g=cfg.physics.gravity,
+                         seed=cfg.seed, upright=upright, measured=measured,
+                         scale=cfg.geometry.scale, camera_height=cfg.camera.height_or_default)
+    return geo, _consistent(depth, geo)
+
+
 def calibrate_photo(photo: str | Path | Photo, config: Optional[ShotConfig] = None
                     ) -> tuple[Photo, np.ndarray, CameraUsed]:
     """The calibration stage alone (``bouncecomp calibrate``): the photo, the processed copy the lines
@@ -305,10 +323,8 @@ def estimate_scene(photo: str | Path | Photo, config: Optional[ShotConfig] = Non
     done("depth", t0)
 
     t0 = time.perf_counter()
-    geo = scene_geometry(depth.z, depth.valid, Kw, cfg.geometry, camera.settings, g=cfg.physics.gravity,
-                         seed=cfg.seed, upright=upright, measured=backend_name == "file",
-                         scale=cfg.geometry.scale, camera_height=cfg.camera.height_or_default)
-    raw_depth, depth = depth, _consistent(depth, geo)
+    raw_depth = depth
+    geo, depth = build_geometry(raw_depth, Kw, cfg, camera.settings, upright, measured=backend_name == "file")
     notes += list(geo.notes)
     if geo.gravity_source == "pitch":
         notes.append(f"no floor found: gravity from --pitch {camera.settings.pitch_or_level:g} deg")

@@ -64,6 +64,9 @@ class EvalSettings:
     seed: int = 0
     workers: int = 1
     """Processes scoring samples (each on one thread)."""
+    scene: str = "raw"
+    """The annotation scored on (``synth.dataset.SCENES``): ``product`` simulates every row in the scene a
+    shot builds (held upright to the annotation's gravity) and runs the networks as a shot does."""
 
 
 # ---------------------------------------------------------------------------
@@ -72,19 +75,22 @@ class EvalSettings:
 SAMPLE_FIELDS = ["index", "scene_id", "rgb", "depth", "intrinsics", "cam_to_room", "gravity", "floor_plane",
                  "ball", "ball_params", "surface", "surface_params", "launch_position", "launch_velocity",
                  "launch_spin", "trajectory"]
-ANNOT_FIELDS = ["depth0", "valid0", "trajectory0", "ok", "encoding", "gravity0"]
+ANNOT_FIELDS = ["depth0", "valid0", "trajectory0", "ok", "encoding", "gravity0", "down0", "confidence0"]
+"""(``down0`` and ``confidence0`` are in product-scene annotations only.)"""
 
 
 TRAIN_FIELDS = ["trajectory", "depth", "depth0", "valid0"]
 """What the dataset prior and the depth equaliser read from the training split."""
 
 
-def load_split(folder: str | Path, split: str, fields: Optional[list[str]] = None) -> dict[str, np.ndarray]:
+def load_split(folder: str | Path, split: str, fields: Optional[list[str]] = None,
+               scene: str = "raw") -> dict[str, np.ndarray]:
     from ..synth import load_samples
-    from ..synth.annotations import ANNOTATION, require_annotation
+    from ..synth.annotations import annotation_folder, require_annotation
 
-    require_annotation(folder)
-    return load_samples(folder, split=split, annotation=ANNOTATION, fields=fields or SAMPLE_FIELDS + ANNOT_FIELDS)
+    require_annotation(folder, scene)
+    return load_samples(folder, split=split, annotation=annotation_folder(scene),
+                        fields=fields or SAMPLE_FIELDS + ANNOT_FIELDS)
 
 
 def mean_motion(train: dict[str, np.ndarray]) -> np.ndarray:
@@ -103,13 +109,28 @@ def _sample_intrinsics(s: dict, i: int) -> Intrinsics:
     return Intrinsics(fx, fy, cx, cy, w, h, "dataset")
 
 
-def _simulate_on(z, valid, K, cfg: ShotConfig, launch, seed: int, states: int, hz: float) -> np.ndarray:
-    from ..geometry import scene_geometry
+def _simulate_on(z, valid, K, cfg: ShotConfig, launch, seed: int, states: int, hz: float,
+                 upright=None) -> np.ndarray:
     from ..physics import simulate
 
-    geo = scene_geometry(z, valid, K, cfg.geometry, cfg.camera, g=cfg.physics.gravity, seed=seed)
+    geo, _ = _scene(z, valid, K, cfg, upright)
     traj, _ = simulate(geo, cfg.ball, cfg.surface, launch, cfg.physics)
     return traj.resample(hz, (states - 1) / hz).position[:states]
+
+
+def _scene(z, valid, K, cfg: ShotConfig, upright=None):
+    """(geometry, DepthMap of the depth it was built from) of an estimated depth ``z``: without ``upright``
+    the depth as it is with its own floor (the raw scene), with it the scene a shot builds
+    (``pipeline.build_geometry``, ``cfg.camera`` holding the pitch and roll as used)."""
+    from ..depth.base import DepthMap
+    from ..geometry import scene_geometry
+    from ..pipeline import build_geometry
+
+    depth = DepthMap(z, valid, "metric", "learned")
+    if upright is None and cfg.camera.pitch is None:
+        geo = scene_geometry(z, valid, K, cfg.geometry, cfg.camera, g=cfg.physics.gravity, seed=cfg.seed)
+        return geo, depth
+    return build_geometry(depth, K, cfg, cfg.camera, upright, measured=False)
 
 
 def run_methods(s: dict, i: int, *, prior: np.ndarray, equalise, regressions: dict, synth_cfg,
@@ -124,7 +145,6 @@ def run_methods(s: dict, i: int, *, prior: np.ndarray, equalise, regressions: di
     import torch
 
     from ..depth.base import DepthMap
-    from ..geometry import scene_geometry
     from ..physics import Launch
     from ..resim.nets import T, project_uv
     from ..resim.resimulate import network_states, resimulate
@@ -139,6 +159,12 @@ def run_methods(s: dict, i: int, *, prior: np.ndarray, equalise, regressions: di
     physics = PhysicsSettings(substep_hz=synth_cfg.substep_hz, duration=(T - 1) / hz)
     seed = int(s["index"][i])
     cfg = ShotConfig(ball=ball, surface=surface, physics=physics, geometry=GeometrySettings(), seed=seed)
+    upright = None
+    if "down0" in s:  # a product-scene annotation: every row in the scene a shot builds, as X0 was
+        from ..synth.dataset import product_camera
+
+        camera, upright = product_camera(s["down0"][i], float(s["confidence0"][i]), cfg.camera)
+        cfg = replace(cfg, camera=camera)
     launch = Launch(*(s[k][i].astype(np.float64) for k in ("launch_position", "launch_velocity", "launch_spin")))
     x0 = s["trajectory0"][i].astype(np.float64)
     nan = np.full((T, 3), np.nan)
@@ -149,7 +175,7 @@ def run_methods(s: dict, i: int, *, prior: np.ndarray, equalise, regressions: di
     want = set(METHODS) if only is None else set(only)
     if "DepthEq + fwdS." in want:
         try:
-            out["DepthEq + fwdS."] = _simulate_on(equalise(z0), valid0, K, cfg, launch, seed, T, hz)
+            out["DepthEq + fwdS."] = _simulate_on(equalise(z0), valid0, K, cfg, launch, seed, T, hz, upright)
         except BouncecompError:
             out["DepthEq + fwdS."] = nan
 
@@ -162,15 +188,19 @@ def run_methods(s: dict, i: int, *, prior: np.ndarray, equalise, regressions: di
         if "regression3d" in regressions:
             out["3D regression"] = regressions["regression3d"](img, x0t)[0].numpy().astype(np.float64)
 
-    depth = DepthMap(z0, valid0, "metric", "learned")
-    geo0 = scene_geometry(z0, valid0, K, cfg.geometry, cfg.camera, g=physics.gravity, seed=seed)
+    geo0, depth = _scene(z0, valid0, K, cfg, upright)
+    # As a shot calls it: with the product scene, H reads the raw estimate, and the rescaled depth is held
+    # upright again; the encoding is the annotation's (the shot's own depth pass makes it the same way).
+    shot_args = {} if upright is None and cfg.camera.pitch is None else dict(
+        raw=DepthMap(z0, valid0, "metric", "learned"), upright=upright, camera=cfg.camera,
+        encoding=s["encoding"][i].astype(np.float32))
     sim0 = Trajectory(np.arange(T) / hz, x0, np.tile([0.0, 0.0, 0.0, 1.0], (T, 1)), np.zeros(T, bool), {})
     rgb = s["rgb"][i]
     for name, mode in (("DepNet", "depth"), ("TrajNet", "traj"), ("Ours", "full")):
         if name not in want:
             continue
         try:
-            traj, _, _, info = resimulate(replace(cfg, resim=mode), rgb, K, depth, geo0, launch, sim0)
+            traj, _, _, info = resimulate(replace(cfg, resim=mode), rgb, K, depth, geo0, launch, sim0, **shot_args)
             out[name] = network_states(traj)
             if fallbacks is not None and "fallback" in info:
                 fallbacks.add(name)
@@ -301,10 +331,10 @@ def evaluate(folder: str | Path, out: str | Path, settings: EvalSettings = EvalS
     if set(_load_regressions()) != {"regression2d", "regression3d"}:
         raise InputError("the 2D and 3D regression baselines are not in the models folder; train them with "
                          "`bouncecomp train resim --baselines`", path=weights.models_dir())
-    train = load_split(folder, "train", TRAIN_FIELDS)
+    train = load_split(folder, "train", TRAIN_FIELDS, settings.scene)
     prior, equalise = mean_motion(train), DepthEqualiser.fit(train)
     del train
-    s = load_split(folder, settings.split, ["ok", "trajectory0", "trajectory"])  # the workers load the rest
+    s = load_split(folder, settings.split, ["ok", "trajectory0", "trajectory"], settings.scene)  # workers: the rest
     finite = np.isfinite(s["trajectory0"]).all((1, 2)) & np.isfinite(s["trajectory"]).all((1, 2))
     usable = np.flatnonzero(s["ok"] & finite)
     skipped = int(len(s["ok"]) - len(usable))
@@ -315,7 +345,7 @@ def evaluate(folder: str | Path, out: str | Path, settings: EvalSettings = EvalS
         raise InputError(f"the {settings.split} split has no sample whose throw simulates on the estimated depth",
                          path=folder)
     context = {"folder": str(folder), "split": settings.split, "prior": prior, "equalise": equalise,
-               "perceptual_every": settings.perceptual_every}
+               "perceptual_every": settings.perceptual_every, "scene": settings.scene}
     jobs = [(context, usable[k:k + 10].tolist()) for k in range(0, len(usable), 10)]
     scored: dict[int, dict] = {}
     with make_pool("local", settings.workers) as pool:
@@ -370,7 +400,8 @@ def _init_worker(context: dict) -> None:
     manifest = load_manifest(context["folder"])
     synth_cfg = config_from_dict(manifest["config"])
     load_models()
-    _worker.update(context, s=load_split(context["folder"], context["split"]), synth_cfg=synth_cfg,
+    _worker.update(context, s=load_split(context["folder"], context["split"], scene=context["scene"]),
+                   synth_cfg=synth_cfg,
                    regressions=_load_regressions(), encoder=LearnedDepth(weights_path()).net,
                    room=TrueRoom(synth_cfg, int(manifest["seed"])))
 
@@ -467,7 +498,7 @@ def _summarise(per, settings: EvalSettings, *, n: int, skipped: int, folder: Pat
                                       "reach; outside_room = share of balls ending outside the room; speed_gain = "
                                       "share of trajectories gaining mechanical energy"},
             "settings": {"perceptual_every": settings.perceptual_every, "n_boot": settings.n_boot,
-                         "limit": settings.limit, "z": "G's noise from each sample's seed, as the product draws it"},
+                         "limit": settings.limit, "scene": settings.scene, "z": "G's noise from each sample's seed, as the product draws it"},
             "seconds": round(seconds, 1)}
 
 

@@ -2,23 +2,32 @@
 
 G and H correct simulations on the shipped depth network's estimates and read its
 image encoding, so their data sets must be annotated with that backend; the trainer
-and the evaluation both ask for it here.
+and the evaluation both ask for it here. Each can read either scene the annotation
+simulated X0 in (``dataset.SCENES``): ``raw`` (the depth as estimated) or ``product``
+(the scene a shot builds now, held upright to the photo's lines).
 """
 from __future__ import annotations
 
 from pathlib import Path
 
 from ..errors import InputError
-from .dataset import MANIFEST, load_manifest
+from .dataset import MANIFEST, annotation_name, load_manifest
 
 ANNOTATION = "learned"
 """The depth backend whose annotation (Z0, X0 and the image encoding) the networks read."""
 
 
-def require_annotation(folder: str | Path) -> dict:
-    """The folder's learned-backend annotation manifest, or a one-line error saying what to run."""
-    annotation = Path(folder) / "annot" / ANNOTATION
+def annotation_folder(scene: str = "raw") -> str:
+    """The name (under ``annot/``) of the learned annotation of ``scene``: ``learned`` or ``learned-product``."""
+    return annotation_name(ANNOTATION, scene)
+
+
+def require_annotation(folder: str | Path, scene: str = "raw") -> dict:
+    """The folder's learned-backend annotation manifest of ``scene``, or a one-line error saying what to run."""
+    name = annotation_folder(scene)
+    annotation = Path(folder) / "annot" / name
     if not (annotation / MANIFEST).is_file():
-        raise InputError(f"has no {ANNOTATION} annotation; run `bouncecomp dataset annotate {folder} "
-                         f"--depth-backend {ANNOTATION}` first", path=folder)
+        flag = "" if scene == "raw" else f" --scene {scene}"
+        raise InputError(f"has no {name} annotation; run `bouncecomp dataset annotate {folder} "
+                         f"--depth-backend {ANNOTATION}{flag}` first", path=folder)
     return load_manifest(annotation)

@@ -30,7 +30,7 @@ import logging
 import math
 import subprocess
 import time
-from dataclasses import asdict
+from dataclasses import asdict, replace
 from pathlib import Path
 from typing import Callable, Optional
 
@@ -91,6 +91,13 @@ ANNOTATION_FIELDS = {
     "note": "() str: why not, when not",
     "encoding": "(C,) float32: the learned depth network's image encoding (learned annotations only)",
 }
+PRODUCT_ANNOTATION_FIELDS = {
+    "down0": "(3,) float64: the gravity direction the scene was held upright to (the true down perturbed, as the "
+             "photo's lines would give it; ``--scene product`` only)",
+    "confidence0": "() float64: the lines' confidence on this photo (below 0.5 the scene is the depth's own floor)",
+}
+"""What a product-scene annotation adds: with them, ``product_camera`` and ``pipeline.build_geometry``
+rebuild the scene X0 was simulated in from ``depth0``."""
 
 
 # ---------------------------------------------------------------------------
@@ -361,6 +368,55 @@ def _generate_piece(job: dict) -> dict[str, np.ndarray]:
 # ---------------------------------------------------------------------------
 ANNOTATION_CAMERA = CameraSettings()
 """What the estimator is told about the camera: nothing beyond a photo's defaults (no true height or pitch)."""
+SCENES = ("raw", "product")
+"""What X0 is simulated in. ``raw``: the estimated depth as it is, the floor the depth's own (the
+paper's set-up, and the shot before it read the photo's lines). ``product``: the scene a shot builds
+now (``pipeline.build_geometry``): the floor held upright to gravity from the photo's lines, the depth
+made consistent with it and set to the shot's scale rule."""
+GRAVITY_NOISE_DEG = 2.0
+"""Standard deviation, per axis, of the error put on each sample's true down direction in a product-scene
+annotation (the photo's lines are what gives a shot its gravity, and they are not exact). About what the
+lines miss by on real photos: the upright floor is 2.8, 1.1 and 4.3 degrees off the Kinect's on the three
+NYU frames (README), whose root mean square is 2.1 degrees per axis; this noise puts the angle's median at
+2.4 and its 90th percentile at 4.3 degrees. On ProcRooms views the lines do far better (median 0.35
+degrees at 160x120, 0.07 at 640x480: ``benchmarks/calibrate_error.py``), but the product is for real
+photos, and networks trained on an exact gravity would learn to rely on one."""
+
+
+def annotation_name(backend: str, scene: str = "raw") -> str:
+    """The folder under ``annot/`` (and the name ``load_samples`` takes) of a backend's annotation."""
+    if scene not in SCENES:
+        raise InputError(f"unknown --scene '{scene}' (choices: {', '.join(SCENES)})")
+    return backend if scene == "raw" else f"{backend}-{scene}"
+
+
+def noisy_down(true_gravity: np.ndarray, seed: int, index: int, sigma_deg: float = GRAVITY_NOISE_DEG) -> np.ndarray:
+    """(3,) camera-space gravity -> (3,) unit down direction turned by a seeded random tilt.
+
+    The tilt's two components (about two axes orthogonal to down) are normal with ``sigma_deg`` each, drawn
+    from (data set seed, sample index) alone, so an annotation is the same whatever the workers.
+    """
+    d = np.asarray(true_gravity, dtype=np.float64)
+    d = d / np.linalg.norm(d)
+    a = np.cross(d, [1.0, 0.0, 0.0] if abs(d[0]) < 0.9 else [0.0, 0.0, 1.0])
+    a /= np.linalg.norm(a)
+    b = np.cross(d, a)
+    t = np.random.default_rng(np.random.SeedSequence([int(seed), int(index), 16])).normal(
+        0.0, math.radians(sigma_deg), 2)
+    out = d + math.tan(t[0]) * a + math.tan(t[1]) * b
+    return out / np.linalg.norm(out)
+
+
+def product_camera(down: np.ndarray, confidence: float, camera: CameraSettings = ANNOTATION_CAMERA):
+    """What ``pipeline.resolve_camera`` makes of lines that say ``down`` with ``confidence`` (no user angles):
+    (camera settings with pitch and roll as used, the ``geometry.Upright`` or None below the usable bar)."""
+    from ..calibrate import USABLE_CONFIDENCE, angles_from_down
+    from ..geometry import Upright
+
+    if confidence < USABLE_CONFIDENCE:
+        return replace(camera, pitch=0.0, roll=0.0), None
+    pitch, roll = angles_from_down(down)
+    return replace(camera, pitch=pitch, roll=roll), Upright(np.asarray(down, np.float64), float(confidence), "lines")
 ANNOTATION_CHUNK = 100
 """Samples per annotation job: each job runs in a fresh process, which bounds pybullet's leak of every
 simulated mesh (~15 MB per throw on a 160x120 depth mesh; see workers.py)."""
@@ -377,11 +433,14 @@ def _backend_name(depth_backend: str) -> str:
 
 
 def annotate(folder: str | Path, *, depth_backend: str = "prior", model: Optional[str] = None, workers: int = 1,
-             progress: bool = False) -> dict:
+             progress: bool = False, scene: str = "raw") -> dict:
     """Add, for every sample, the backend's depth Z0 and the throw simulated on the mesh of Z0 (X0).
 
     Written to ``folder/annot/<backend>/`` in shards of their own (resumable like
-    ``generate``), so several estimators can be compared on one data set.
+    ``generate``), so several estimators can be compared on one data set. With ``scene="product"``
+    X0 is simulated in the scene a shot builds from Z0 (``SCENES``), in ``annot/<backend>-product/``:
+    gravity is the sample's true down turned by ``noisy_down``, rated with the confidence the photo's
+    lines get on this photo (``calibrate``), and the floor is held upright to it as a shot holds it.
     """
     from ..depth import get_backend
 
@@ -391,11 +450,17 @@ def annotate(folder: str | Path, *, depth_backend: str = "prior", model: Optiona
     if manifest.get("status") != "complete":
         raise InputError("the data set is incomplete; finish it with the same `dataset generate` first", path=folder)
     name = _backend_name(depth_backend)
+    folder_name = annotation_name(name, scene)
     settings = DepthSettings(backend=name, model=model)
     get_backend(settings)  # fail here, once, when the backend cannot run (missing weights, model, package)
-    out = folder / "annot" / name
+    out = folder / "annot" / folder_name
     identity = {"format": FORMAT, "backend": name, "model": model, "camera": asdict(ANNOTATION_CAMERA),
                 "geometry": asdict(GeometrySettings())}
+    if scene != "raw":  # (a raw annotation's identity is what it was before scenes existed, so it resumes)
+        identity["scene"] = {"name": scene, "gravity": "the sample's true down, turned by a seeded normal tilt",
+                             "gravity_noise_deg": GRAVITY_NOISE_DEG,
+                             "confidence": "calibrate() on the sample's photo, focal length known",
+                             "camera_height": ANNOTATION_CAMERA.height_or_default}
     if name == "learned":  # retrained weights make a new Z0 and new encodings
         from ..depth.learned import weights_path
         from ..weights import fingerprint
@@ -405,9 +470,11 @@ def annotate(folder: str | Path, *, depth_backend: str = "prior", model: Optiona
         old = json.loads((out / MANIFEST).read_text())
         for key, value in identity.items():
             if old.get(key) != value:
-                raise InputError(f"holds a {name} annotation with another {key}; delete it to redo it", path=out)
+                raise InputError(f"holds a {folder_name} annotation with another {key}; delete it to redo it",
+                                 path=out)
     out.mkdir(parents=True, exist_ok=True)
-    _write_json(out / MANIFEST, {**identity, "fields": ANNOTATION_FIELDS, "status": "incomplete",
+    fields = {**ANNOTATION_FIELDS, **(PRODUCT_ANNOTATION_FIELDS if scene == "product" else {})}
+    _write_json(out / MANIFEST, {**identity, "fields": fields, "status": "incomplete",
                                  "dataset_code_revision": manifest.get("code_revision"),
                                  "code_revision": code_revision()})
     shardio.remove_stale_temporaries(out)
@@ -417,32 +484,36 @@ def annotate(folder: str | Path, *, depth_backend: str = "prior", model: Optiona
     done_samples = manifest["n"] - sum(s["stop"] - s["start"] for s in todo)
     pieces = {s["file"]: piece_plan(0, s["stop"] - s["start"], ANNOTATION_CHUNK) for s in todo}
     jobs = [{"shard_path": str(folder / file), "shard": Path(file).name, "backend": name, "model": model,
-             "config": config_to_dict(cfg), "rows": rows} for file, rows_of_shard in pieces.items()
+             "config": config_to_dict(cfg), "rows": rows, "scene": scene, "seed": int(manifest["seed"])}
+            for file, rows_of_shard in pieces.items()
             for rows in rows_of_shard]
     annotated = _ShardAssembly(out, {Path(file).name: len(p) for file, p in pieces.items()})
 
     t0 = time.perf_counter()
-    with _Bar(progress, f"annotate {name}", manifest["n"], done_samples) as bar:
+    with _Bar(progress, f"annotate {folder_name}", manifest["n"], done_samples) as bar:
         _run(pool, _annotate_piece, jobs, annotated, 1, bar.advance)
     seconds = time.perf_counter() - t0
     ok = 0
     for s in shards:
         with np.load(out / Path(s["file"]).name) as z:
             ok += int(z["ok"].sum())
-    _write_json(out / MANIFEST, {**identity, "fields": ANNOTATION_FIELDS, "status": "complete",
+    _write_json(out / MANIFEST, {**identity, "fields": fields, "status": "complete",
                                  "counts": {"samples": manifest["n"], "simulated": ok},
                                  "dataset_code_revision": manifest.get("code_revision"),
                                  "code_revision": code_revision()})
-    return {"out": str(out), "backend": name, "samples": manifest["n"], "simulated": ok,
+    return {"out": str(out), "backend": name, "scene": scene, "samples": manifest["n"], "simulated": ok,
             "annotated": sorted(Path(s["file"]).name for s in todo), "seconds": seconds}
 
 
 def _annotate_piece(job: dict) -> dict[str, np.ndarray]:
     """Rows [first, end) of the shard ``job["shard_path"]``, annotated in this (worker) process and stacked."""
     _quiet_notes()
+    from ..calibrate import calibrate
+    from ..config import ShotConfig
     from ..depth import get_backend
     from ..geometry import scene_geometry
     from ..physics import Launch, simulate
+    from ..pipeline import build_geometry
 
     cfg = config_from_dict(job["config"])
     key = ("backend", job["backend"], job["model"])
@@ -452,23 +523,35 @@ def _annotate_piece(job: dict) -> dict[str, np.ndarray]:
     shard = shardio.read(Path(job["shard_path"]))
     physics = PhysicsSettings(substep_hz=cfg.substep_hz, duration=cfg.duration)
     n_states = cfg.states
+    product = job.get("scene", "raw") == "product"
     rows = []
     for i in range(*job["rows"]):
         rgb = shard["rgb"][i]
         fx, fy, cx, cy = (float(v) for v in shard["intrinsics"][i])
         K = Intrinsics(fx, fy, cx, cy, rgb.shape[1], rgb.shape[0], "dataset")
+        index = int(shard["index"][i])
+        camera, upright, extra = ANNOTATION_CAMERA, None, {}
+        if product:  # the camera a shot would take from the photo's lines (see ``annotate``)
+            down = noisy_down(shard["gravity"][i], job["seed"], index)
+            confidence = calibrate(rgb, fx, seed=index).confidence
+            camera, upright = product_camera(down, confidence)
+            extra = {"down0": down, "confidence0": np.float64(confidence)}
         encoding = None
         if hasattr(backend, "estimate_with_encoding"):
-            dm, encoding = backend.estimate_with_encoding(rgb, K, ANNOTATION_CAMERA)
+            dm, encoding = backend.estimate_with_encoding(rgb, K, camera)
         else:
-            dm = backend.estimate(rgb, K, ANNOTATION_CAMERA)
-        row = {"index": np.int64(shard["index"][i]), "depth0": dm.z.astype(cfg.depth_dtype), "valid0": dm.valid,
+            dm = backend.estimate(rgb, K, camera)
+        row = {"index": np.int64(index), "depth0": dm.z.astype(cfg.depth_dtype), "valid0": dm.valid,
                "trajectory0": np.full((n_states, 3), np.nan, np.float32), "contacts0": np.zeros(n_states, bool),
-               "gravity0": np.full(3, np.nan), "ok": np.bool_(False), "note": ""}
+               "gravity0": np.full(3, np.nan), "ok": np.bool_(False), "note": "", **extra}
         if encoding is not None:
             row["encoding"] = encoding.astype(np.float32)
         try:
-            geo = scene_geometry(dm.z, dm.valid, K, GeometrySettings(), ANNOTATION_CAMERA, seed=int(shard["index"][i]))
+            if product:  # the shot's own geometry stage, at its settings (scale rule, 1.5 m camera height)
+                geo, _ = build_geometry(dm, K, ShotConfig(camera=camera, seed=index), camera, upright,
+                                        measured=False)
+            else:
+                geo = scene_geometry(dm.z, dm.valid, K, GeometrySettings(), ANNOTATION_CAMERA, seed=index)
             row["gravity0"] = geo.gravity.astype(np.float64)
             launch = Launch(*(shard[k][i].astype(np.float64)
                               for k in ("launch_position", "launch_velocity", "launch_spin")))

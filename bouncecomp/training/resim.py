@@ -10,6 +10,7 @@ The baselines (2D / 3D regression) train with the same code and budget.
 from __future__ import annotations
 
 import logging
+import os
 import time
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -269,25 +270,27 @@ def save_nets(nets: dict, folder: str | Path, card: dict, cfg: ResimConfig) -> l
 # ---------------------------------------------------------------------------
 # From an annotated ProcRooms data set
 # ---------------------------------------------------------------------------
-def resim_split(folders, split: str) -> ResimData:
+def resim_split(folders, split: str, scene: str = "raw") -> ResimData:
     """A split of annotated ProcRooms folders as ResimData.
 
-    Samples whose throw could not be simulated on the estimated depth (``ok`` false)
-    are left out; the true depth gives H's target range.
+    ``scene`` picks the annotation (``synth.dataset.SCENES``): X0 simulated on the raw estimated depth,
+    or in the scene a shot builds (``product``). Samples whose throw could not be simulated on the
+    estimated depth (``ok`` false) are left out; the true depth gives H's target range, and H reads
+    the raw estimate Z0 in either (as a shot's H does).
     """
     from ..synth import load_samples
-    from ..synth.annotations import ANNOTATION, require_annotation
+    from ..synth.annotations import annotation_folder, require_annotation
 
     folders = list(folders) if isinstance(folders, (list, tuple)) else [folders]
     parts = []
     for f in folders:
-        require_annotation(f)
-        s = load_samples(f, split=split, annotation=ANNOTATION,
+        require_annotation(f, scene)
+        s = load_samples(f, split=split, annotation=annotation_folder(scene),
                          fields=["trajectory", "depth", "intrinsics", "gravity", "trajectory0", "depth0", "valid0",
                                  "ok", "encoding"])
         if "encoding" not in s:
-            raise InputError("its learned annotation has no image encodings (made by an older version); "
-                             "delete annot/learned and annotate again", path=f)
+            raise InputError(f"its {annotation_folder(scene)} annotation has no image encodings (made by an older "
+                             f"version); delete annot/{annotation_folder(scene)} and annotate again", path=f)
         keep = s["ok"] & np.isfinite(s["trajectory0"]).all((1, 2)) & np.isfinite(s["trajectory"]).all((1, 2))
         stats = np.stack([_depth_stats(z, v) for z, v in zip(s["depth0"][keep], s["valid0"][keep])])
         gt = s["depth"][keep].astype(np.float32)
@@ -310,14 +313,15 @@ def _depth_stats(z: np.ndarray, valid: np.ndarray) -> np.ndarray:
 
 def train_from_dataset(folders, *, work_dir: str | Path, out: str | Path,
                        settings: ResimTrainSettings = ResimTrainSettings(), command: str = "",
-                       on_epoch: Optional[Callable[[dict], None]] = None) -> dict:
-    """Train on annotated ProcRooms folders and write ``out/resim_*.safetensors`` with ``out/resim.json``."""
+                       on_epoch: Optional[Callable[[dict], None]] = None, scene: str = "raw") -> dict:
+    """Train on annotated ProcRooms folders (the annotation of ``scene``) and write
+    ``out/resim_*.safetensors`` with ``out/resim.json``."""
     from ..synth import load_manifest
-    from ..synth.annotations import require_annotation
+    from ..synth.annotations import annotation_folder, require_annotation
 
     folders = list(folders) if isinstance(folders, (list, tuple)) else [folders]
     t0 = time.time()
-    tr, va = resim_split(folders, "train"), resim_split(folders, "val")
+    tr, va = resim_split(folders, "train", scene), resim_split(folders, "val", scene)
     cfg = settings.net
     if tr.image.shape[1] != cfg.image_size:
         settings = replace(settings, net=replace(cfg, image_size=int(tr.image.shape[1])))
@@ -330,14 +334,17 @@ def train_from_dataset(folders, *, work_dir: str | Path, out: str | Path,
         "what": "the re-simulation networks of the paper: G (trajectory update, with noise z) and H (depth "
                 "range correction); the discriminator D is only used in training and not shipped.",
         "data": [{"folder": str(f), "config": m.get("config"), "seed": m.get("seed"),
-                  "annotation": require_annotation(f).get("weights_sha256")}
+                  "annotation": require_annotation(f, scene).get("weights_sha256"),
+                  "annotation_folder": f"annot/{annotation_folder(scene)}",
+                  "annotation_scene": require_annotation(f, scene).get("scene", {"name": "raw"})}
                  for f, m in zip(folders, manifests)],
         "samples": {"train": len(tr), "val": len(va)},
         "image_encoding": "pooled encoder features of models/depth_net.safetensors (the paper used an ImageNet "
                           "Inception-ResNet, which cannot be had offline)",
         "training": {"epochs": settings.epochs, "batch_size": settings.batch_size, "lr": settings.lr,
                      "betas": list(settings.betas), "seed": settings.seed, "baselines": settings.baselines,
-                     "device": str(resolve_device(settings.device)), **run_record(history, t0, digits=3),
+                     "device": str(resolve_device(settings.device)), "cpu_cores": os.cpu_count(),
+                     "torch_threads": torch.get_num_threads(), **run_record(history, t0, digits=3),
                      "losses": "equation 4 (adversarial) + 100 x L2 weighted 1 - 0.005 epoch (zero from 200); "
                                "H: L2 on (Z_min, Z_max)"
                                + (f"; plus {settings.energy_weight} x the summed rises of G's output's mechanical "
