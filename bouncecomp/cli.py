@@ -651,6 +651,7 @@ Examples:
   bouncecomp dataset generate --out data/procrooms --n 50000 --config paper --workers 2
   bouncecomp dataset generate --out data/procrooms-ray --n 50000 --executor ray --address auto
   bouncecomp dataset annotate data/procrooms --depth-backend prior
+  bouncecomp dataset annotate data/procrooms --depth-backend learned --scene product
   bouncecomp dataset show data/procrooms
 """
 

@@ -47,9 +47,16 @@ def test_product_camera_is_what_a_shot_makes_of_the_lines():
     assert up is None and (cam.pitch, cam.roll) == (0.0, 0.0)
 
 
-def test_an_unknown_scene_is_one_clear_line():
+def test_an_unknown_scene_is_one_clear_line(tmp_path):
     with pytest.raises(InputError, match="unknown --scene 'tilted'"):
         dataset.annotation_name("learned", "tilted")
+    for args in (["dataset", "annotate", str(tmp_path), "--depth-backend", "prior", "--scene", "tilted"],
+                 ["train", "resim", "--data", str(tmp_path), "--scene", "tilted", "--work", str(tmp_path / "w"),
+                  "--out", str(tmp_path / "m")],
+                 ["eval", "--data", str(tmp_path), "--scene", "tilted", "--out", str(tmp_path / "e")]):
+        r = CliRunner().invoke(app, args)
+        assert r.exit_code == 2 and "unknown --scene 'tilted'" in r.output and "Traceback" not in r.output, args
+    assert not (tmp_path / "annot").exists() and not (tmp_path / "m").exists() and not (tmp_path / "e").exists()
 
 
 @pytest.fixture(scope="module")

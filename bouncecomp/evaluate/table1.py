@@ -322,7 +322,10 @@ def evaluate(folder: str | Path, out: str | Path, settings: EvalSettings = EvalS
     from ..resim.resimulate import models_available
     from ..synth import load_manifest
 
+    from ..synth.annotations import annotation_folder
+
     t0 = time.time()
+    annotation_folder(settings.scene)  # an unknown scene is refused before anything is read
     folder = Path(folder)
     manifest = load_manifest(folder)
     if not models_available():

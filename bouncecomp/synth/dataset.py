@@ -444,6 +444,7 @@ def annotate(folder: str | Path, *, depth_backend: str = "prior", model: Optiona
     """
     from ..depth import get_backend
 
+    annotation_name(depth_backend, scene)  # an unknown scene is refused before anything is read
     pool = make_pool("local", workers)
     folder = Path(folder)
     manifest = load_manifest(folder)
