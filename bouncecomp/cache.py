@@ -45,6 +45,8 @@ from typing import Optional
 
 import numpy as np
 
+from .weights import fingerprint
+
 log = logging.getLogger("bouncecomp")
 
 CACHE_FORMAT = 1
@@ -113,14 +115,6 @@ def size_limit() -> int:
 # ---------------------------------------------------------------------------
 # The key
 # ---------------------------------------------------------------------------
-def _sha256_file(path: str | os.PathLike) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for chunk in iter(lambda: fh.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
-
-
 _code_digest: Optional[str] = None
 
 
@@ -161,11 +155,10 @@ def _backend_inputs(name: str, cfg) -> dict:
     """What the depth of backend ``name`` depends on besides the photo and the settings."""
     if name == "learned":
         from .depth.learned import weights_path
-        from .weights import fingerprint
 
         return {"weights": fingerprint(weights_path()), "torch": _torch_build()}
     if name == "file":  # (no path: the backend says so, with its message, when it is built)
-        return {"file": _sha256_file(cfg.depth.path) if cfg.depth.path else None}
+        return {"file": fingerprint(cfg.depth.path) if cfg.depth.path else None}
     if name == "hf":
         model = Path(cfg.depth.model) if cfg.depth.model else None
         files = []
@@ -204,7 +197,7 @@ def scene_key(photo_path: str | os.PathLike, cfg) -> str:
         "bouncecomp": __version__,
         "code": _code(),
         "libraries": _libraries(),
-        "photo": _sha256_file(photo_path),
+        "photo": fingerprint(photo_path),
         "backend": backend,
         "backend_inputs": _backend_inputs(backend, cfg),
         "settings": {name: plain[name] for name in SCENE_SETTINGS},

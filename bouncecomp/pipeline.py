@@ -335,8 +335,7 @@ def estimate_scene(photo: str | Path | Photo, config: Optional[ShotConfig] = Non
 
     t0 = time.perf_counter()
     raw_depth = depth
-    geo, depth = build_geometry(raw_depth, Kw, cfg, camera.settings, upright,
-                                measured=backend_name == "file" or depth.measured)
+    geo, depth = build_geometry(raw_depth, Kw, cfg, camera.settings, upright, measured=depth.measured)
     notes += list(geo.notes)
     if geo.gravity_source == "pitch":
         notes.append(f"no floor found: gravity from --pitch {camera.settings.pitch_or_level:g} deg")

@@ -336,7 +336,7 @@ def resimulate(cfg: ShotConfig, rgb: np.ndarray, Kw: Intrinsics, depth: DepthMap
     # shadows off the photo. Asked for explicitly (--resim traj / depth), a network still runs. A
     # phone's stored depth in metres (the embedded backend) is a measurement too.
     given = "--depth" if cfg.depth.backend == "file" else "the photo's own depth map"
-    measured = cfg.depth.backend == "file" or (raw if raw is not None else depth).measured
+    measured = (raw if raw is not None else depth).measured
     if measured and cfg.resim == "full":
         info.update(depth_range=f"kept: the depth map was given ({given})",
                     trajectory="kept: simulated on the given depth map (ask for --resim traj to correct it)")
