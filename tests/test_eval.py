@@ -85,7 +85,7 @@ def test_eval_runs_every_row_and_writes_the_table(tiny_world):
     assert rows["2D regression"]["l2_3d"] is None  # N/A, as in the paper
     # Only the product's full mode falls back (keeps G up to where the ball gains energy), and the table says how often.
     assert 0 <= rows["Ours"]["fell_back"] <= table["n"] and rows["TrajNet"]["fell_back"] == 0
-    assert f"that happened on {rows['Ours']['fell_back']} of {table['n']} samples" in \
+    assert f"happened on {rows['Ours']['fell_back']} of {table['n']} samples" in \
         (tiny_world["root"] / "results" / "table1.md").read_text()
     # Ground truth scores zero on every plausibility measure.
     gt = table["ground_truth"]["plausibility"]

@@ -244,14 +244,14 @@ def test_every_mode_runs_and_full_differs_from_off(tiny_models, tmp_path, monkey
 def test_full_keeps_g_only_up_to_where_the_ball_gains_energy(tiny_models, tmp_path, monkeypatch):
     """A correction that follows the simulation, then jumps 50 cm sideways at 0.5 s: full keeps it up to
     there, then simulates. (The random tiny G gains energy from its very first step against the
-    launch: then the simulation on H's corrected depth is kept whole.)"""
+    launch: then its correction is taken at a smaller weight, here cut again where that gains.)"""
     from bouncecomp.resim import resimulate
 
     photo = _photo(tmp_path)
     full = _shot(photo, resim="full", duration=3.0)
-    assert full.resim["energy_rise_J_per_kg"] > resimulate.ENERGY_RISE_LIMIT
-    assert "from its start" in full.resim["fallback"]
-    assert full.trajectory.meta.get("stage") == "physics"
+    assert full.resim["correction_weight"] in resimulate.CORRECTION_WEIGHTS[1:]
+    assert "of its size" in full.resim["fallback"] and "kept to" in full.resim["fallback"]
+    assert full.trajectory.meta.get("stage") != "physics"
 
     def jumps_at_half_a_second(models, encoding, x, z):
         out = np.array(x, np.float64)

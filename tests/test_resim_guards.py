@@ -125,13 +125,14 @@ def test_energy_reference_is_the_launch_so_a_first_step_that_gains_is_caught():
 
 
 def test_full_falls_back_when_gs_first_step_already_gains_energy(stand_ins):
-    """Through resimulate: G's correction jumps 15 cm sideways in its first step and then follows the
+    """Through resimulate: G's correction jumps 60 cm sideways in its first step and then follows the
     simulated path. Every interval after the first has less energy than that first one, so the old
-    check (against G's first step) passed it; against the launch it is caught at once."""
+    check (against G's first step) passed it; against the launch it is caught at once, and even at
+    the smallest weight (a 15 cm jump) it gains, so the simulation is kept."""
     cfg = config("full")
     z = room_depth()
     launch = Launch(np.array([0.0, 0.3, 2.5]), np.array([0.6, -0.8, 0.0]), np.zeros(3))
-    jump = np.r_[0.0, np.full(T - 1, 0.15)][:, None] * np.array([1.0, 0.0, 0.0])
+    jump = np.r_[0.0, np.full(T - 1, 0.6)][:, None] * np.array([1.0, 0.0, 0.0])
     stand_ins["G"] = lambda x: x + jump
     _, sim, final, _, info = throw(cfg, z, launch, stand_ins)
     g = np.array([0.0, 9.81, 0.0])
@@ -139,6 +140,33 @@ def test_full_falls_back_when_gs_first_step_already_gains_energy(stand_ins):
     assert info["energy_rise_J_per_kg"] > rs.ENERGY_RISE_LIMIT
     assert "from its start" in info["fallback"]
     np.testing.assert_array_equal(final.position, rs.starting_at(sim, launch).position)
+
+
+def test_a_correction_a_little_faster_than_the_throw_is_taken_at_a_smaller_weight(stand_ins):
+    """G's states are the simulation's moved 20% further from the launch: from its first step the ball
+    has more energy than the throw gave it. Rather than dropping G for the simulation, its correction
+    (its states minus the simulation's) is taken at the largest of CORRECTION_WEIGHTS that gains
+    nothing: the clip shown is then the simulation's with every state that fraction of the way to G's."""
+    cfg = config("full")
+    z = room_depth()
+    launch = Launch(np.array([0.0, 0.3, 2.0]), np.array([0.5, -0.5, 2.0]), np.zeros(3))
+    _, sim, _, _, _ = throw(cfg, z, launch, stand_ins)
+    s1 = rs.network_states(sim)
+    fast = s1[0] + 1.2 * (s1 - s1[0])
+    g = np.array([0.0, 9.81, 0.0])
+    assert rs.physical_prefix(rs.energy_excess_of(fast, g, launch), first=0) < 3  # gains from its start
+    stand_ins["G"] = lambda x: fast
+    _, sim, final, _, info = throw(cfg, z, launch, stand_ins)
+    w = info["correction_weight"]
+    assert 0 < w < 1 and f"taken at {w:g} of its size" in info["fallback"]
+    np.testing.assert_array_equal(final.position[0], launch.position)
+    # The clip shown starts as the weighted correction (before the push-out meets the floor) ...
+    x = rs.network_states(final)
+    np.testing.assert_allclose(x[1:5], (s1 + w * (fast - s1))[1:5], atol=1e-6)
+    assert final.meta.get("stage") == "resim"
+    # ... and wherever it still gains energy, it is cut and simulated on from there, as at full weight.
+    if info["energy_rise_J_per_kg"] > rs.ENERGY_RISE_LIMIT:
+        assert "kept to" in info["fallback"]
 
 
 def test_a_correction_heading_out_through_an_open_edge_is_not_shown(stand_ins, monkeypatch):

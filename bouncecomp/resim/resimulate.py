@@ -32,6 +32,9 @@ MODES = ("full", "traj", "depth", "off")
 ENERGY_RISE_LIMIT = 0.25
 """J/kg (``energy_excess_of`` summed; about 2.5 cm of height over the clip): when G's correction gains
 more than this, ``full`` keeps it only up to where the gain starts and simulates on from there."""
+CORRECTION_WEIGHTS = (1.0, 0.75, 0.5, 0.25)
+"""When G's correction (its states minus the simulation's) gains energy from its very first step, it is
+taken at the first of these weights at which it does not (or gains only later), before giving it up."""
 NAMES = {"G": "resim_G.safetensors", "H": "resim_H.safetensors"}
 
 
@@ -387,26 +390,37 @@ def resimulate(cfg: ShotConfig, rgb: np.ndarray, Kw: Intrinsics, depth: DepthMap
     if cfg.resim == "depth":
         return sim1, geo1, depth1, info
     rng = np.random.default_rng(cfg.seed)
-    x = update_trajectory(models, encoding, network_states(sim1), float(rng.standard_normal()))
-    # The launch is where the user threw from: G keeps it (in float32), the push-out never moves it.
-    x[0] = launch.position
-    x[1:], moved = push_out_of_mesh(x[1:], geo1.vertices, geo1.faces, cfg.ball.radius, geo1.floor)
+    s1 = network_states(sim1)
+    x_g = update_trajectory(models, encoding, s1, float(rng.standard_normal()))
+    for weight in CORRECTION_WEIGHTS if cfg.resim == "full" else (1.0,):
+        # G's correction of the simulation, at this weight (1: G's own states).
+        x = s1 + weight * (x_g - s1)
+        # The launch is where the user threw from: G keeps it (in float32), the push-out never moves it.
+        x[0] = launch.position
+        x[1:], moved = push_out_of_mesh(x[1:], geo1.vertices, geo1.faces, cfg.ball.radius, geo1.floor)
+        # Against the launch's energy: a correction faster than the throw from its first step gains too.
+        excess = energy_excess_of(x, geo1.gravity, launch)
+        rise = float(excess.sum())
+        if rise <= ENERGY_RISE_LIMIT or physical_prefix(excess, first=0) >= 3:
+            break
     info["pushed_out_m"] = round(float(moved.max()), 4)
-    # Against the launch's energy: a correction faster than the throw from its first step gains too.
-    excess = energy_excess_of(x, geo1.gravity, launch)
-    rise = float(excess.sum())
     info["energy_rise_J_per_kg"] = round(rise, 3)
+    if weight < 1.0:
+        info["correction_weight"] = weight
+        info["fallback"] = (f"G's correction gains energy from its first step at full size; it is taken at "
+                            f"{weight:g} of its size")
     if cfg.resim == "full" and rise > ENERGY_RISE_LIMIT:
         # A ball cannot gain energy: past the point where G's correction starts to, it is not physical
         # (a throw unlike those G was trained on, say). Keep the motion up to there and simulate on.
         keep = physical_prefix(excess, first=0)
         if keep < 3:
-            info["fallback"] = (f"G's correction gains {rise:.2f} J/kg of energy from its start: the simulation "
-                                "on H's corrected depth is kept")
+            info["fallback"] = (f"G's correction gains {rise:.2f} J/kg of energy from its start, even at "
+                                f"{CORRECTION_WEIGHTS[-1]:g} of its size: the simulation on H's corrected depth is kept")
             return sim1, geo1, depth1, info
         x = x[:keep]
-        info["fallback"] = (f"G's correction gains {rise:.2f} J/kg of energy (limit {ENERGY_RISE_LIMIT}): it is "
-                            f"kept to {(keep - 1) / HZ:.2f} s, where the gain starts, and simulated on from there")
+        cut = (f"it gains {rise:.2f} J/kg of energy (limit {ENERGY_RISE_LIMIT}), so it is kept to "
+               f"{(keep - 1) / HZ:.2f} s, where the gain starts, and simulated on from there")
+        info["fallback"] = f"{info['fallback']}; {cut}" if "fallback" in info else f"G's correction: {cut}"
     corrected = corrected_trajectory(x, geo1.gravity, cfg.ball.radius, sim1.orientation[0], launch.spin)
     if cfg.physics.duration > corrected.t[-1] + 1e-9:
         rest = replace(cfg.physics, duration=cfg.physics.duration - float(corrected.t[-1]))
