@@ -1,6 +1,6 @@
 """The scene on photos with known depth: floors, floor normals, camera height, depth error, and throws.
 
-    .venv/bin/python benchmarks/bench_scene.py [--nyu ../shared/data/real-nyu] [--procrooms 30] [--boxes 20]
+    .venv/bin/python benchmarks/bench_scene.py [--nyu ../shared/data/real-nyu] [--procrooms 100] [--boxes 20]
                                                [--out bench_scene.json]
 
 Three sets, each with its true depth and its true focal length given (as EXIF would):
@@ -11,10 +11,13 @@ Three sets, each with its true depth and its true focal length given (as EXIF wo
 
 Per set and method: floors found, floor-normal error against the true up (median, 90th percentile,
 degrees; gravity's direction where no floor was found), camera-height error (median, metres), depth
-AbsRel and delta1 unscaled and median-scaled, and the median L2 3D (x1e-4 m^2, 30 states at 20 Hz) of
-two fixed throws (0.6 and 2.5 m/s) simulated on the estimated scene against the same launch on the
-true depth. Methods: ``learned, before`` is the shot without the photo's lines (--no-calibrate, the
-behaviour before the lines); ``learned`` the default now (the lines, scale blend); ``learned, network
+AbsRel and delta1 unscaled and median-scaled, and the median L2 3D (x1e-4 m^2, 30 states at 20 Hz;
+with a 95% bootstrap interval over views) of six fixed throws (from 30, 50 and 70% of the width, 40%
+down, at 0.6 and 2.5 m/s) simulated on the estimated scene against the same launch on the true depth,
+and the share of those throws put closer to the truth than the box prior puts them.
+
+Methods: ``learned, before`` is the shot without the photo's lines (--no-calibrate, the behaviour
+before the lines); ``learned`` the default now (the lines, scale blend); ``learned, network
 scale`` and ``learned, camera-height`` the other scale rules (1.5 m), each with --resim off;
 ``learned, full`` the default with the full re-simulation (and with the network's scale), and its two
 halves, ``depth`` (H's rescale only) and ``traj`` (G on the plain simulation only); ``prior``
@@ -23,12 +26,15 @@ the box layout (with the lines' pitch and roll).
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import logging
 import math
+import multiprocessing
 import sys
 import tempfile
 import time
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import replace
 from pathlib import Path
 
@@ -38,6 +44,10 @@ REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
 SPEEDS = (0.6, 2.5)
+START_COLUMNS = (0.3, 0.5, 0.7)
+"""Throws start at these fractions of the width, 40% down (0.5 is a shot's default start), each at each
+of SPEEDS: six throws a view. With one start (two throws a view, as before) the three NYU frames gave
+six throws, and one throw could decide a row."""
 METHODS = {
     "learned, before": dict(backend="learned", calibrate=False, resim="off"),
     "learned": dict(backend="learned", resim="off"),
@@ -90,7 +100,7 @@ def box_views(n, seed):
         yield f"box{seed + i}", v.rgb, v.depth, v.intrinsics, v.down, v.camera_height
 
 
-def run_view(tmp: Path, name, rgb, gt, K, down, height) -> dict:
+def run_view(tmp: Path, methods: list[str], name, rgb, gt, K, down, height) -> dict:
     import cv2
 
     from bouncecomp.config import CameraSettings, DepthSettings, GeometrySettings, ShotConfig, Throw
@@ -105,9 +115,12 @@ def run_view(tmp: Path, name, rgb, gt, K, down, height) -> dict:
     base = ShotConfig(camera=CameraSettings(focal_px=K.fx))
     base = replace(base, export=replace(base.export, fps=20.0))  # the networks' 20 Hz states
     refs = []
-    for speed in SPEEDS:
+    H, W = gt.shape
+    for column, speed in itertools.product(START_COLUMNS, SPEEDS):
+        start = None if column == 0.5 else (column * W, 0.4 * H)
         ref_cfg = replace(base, camera=replace(base.camera, calibrate=False), resim="off",
-                          depth=DepthSettings(backend="file", path=str(depth_file)), throw=Throw(speed=speed))
+                          depth=DepthSettings(backend="file", path=str(depth_file)),
+                          throw=Throw(speed=speed, start_uv=start))
         try:
             ref = compose(photo, ref_cfg, render=False)
         except BouncecompError:
@@ -117,7 +130,8 @@ def run_view(tmp: Path, name, rgb, gt, K, down, height) -> dict:
                       speed=float(np.linalg.norm(v)))
         refs.append((throw, ref.frames.position[:30]))
     out = {"name": name}
-    for method, m in METHODS.items():
+    for method in methods:
+        m = METHODS[method]
         cam = replace(base.camera, calibrate=m.get("calibrate", True))
         geo_s = GeometrySettings(**({"scale": m["scale"]} if "scale" in m else {}))
         row = {"l2_3d": []}
@@ -158,31 +172,56 @@ def summarise(rows: list[dict]) -> dict:
             "absrel": float(np.mean([x["absrel"] for x in r])), "delta1": float(np.mean([x["delta1"] for x in r])),
             "absrel_s": float(np.mean([x["absrel_s"] for x in r])),
             "delta1_s": float(np.mean([x["delta1_s"] for x in r])),
-            "l2_med": float(np.median(l2)) if l2 else None, "throws": len(l2)}
+            "l2_med": float(np.median(l2)) if l2 else None, "throws": len(l2),
+            "l2_ci": median_interval([x["l2_3d"] for x in r]),
+            "closer_than_prior": closer_share(rows, method)}
     return out
+
+
+def closer_share(rows: list[dict], method: str) -> float | None:
+    """Of the throws both ``method`` and ``prior`` ran (views where both ran every throw), the share that
+    ``method`` put closer to the truth: a paired comparison, steadier than two medians."""
+    pairs = [(a, b) for row in rows if method != "prior" and "prior" in row
+             and len(row[method]["l2_3d"]) == len(row["prior"]["l2_3d"])
+             for a, b in zip(row[method]["l2_3d"], row["prior"]["l2_3d"])]
+    return float(np.mean([a < b for a, b in pairs])) if pairs else None
+
+
+def median_interval(per_view: list[list[float]], n_boot: int = 1000, seed: int = 0) -> list[float] | None:
+    """95% bootstrap interval of the median L2 over throws, resampling whole views (a view's throws share
+    its scene, so they are not independent)."""
+    views = [np.asarray(v) for v in per_view if len(v)]
+    if not views:
+        return None
+    rng = np.random.default_rng(seed)
+    meds = [np.median(np.concatenate([views[j] for j in rng.integers(0, len(views), len(views))]))
+            for _ in range(n_boot)]
+    return [float(q) for q in np.percentile(meds, [2.5, 97.5])]
 
 
 def markdown(name: str, s: dict) -> str:
     lines = [f"**{name}**", "",
              "| method | floors | normal err med / p90 (deg) | height err med (m) | AbsRel / delta1 | "
-             "median-scaled AbsRel / delta1 | L2 3D median (x1e-4 m^2) |",
-             "| --- | --- | --- | --- | --- | --- | --- |"]
+             "median-scaled AbsRel / delta1 | L2 3D median [95% interval] (x1e-4 m^2) | closer than prior |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- |"]
     for m, v in s.items():
         h = "-" if v["height_med"] is None else f"{v['height_med']:.2f}"
         lines.append(f"| {m} | {v['floors']} of {v['views']} | {v['normal_med']:.1f} / {v['normal_p90']:.1f} | {h} | "
                      f"{v['absrel']:.3f} / {v['delta1']:.3f} | {v['absrel_s']:.3f} / {v['delta1_s']:.3f} | "
-                     f"{v['l2_med']:.0f} ({v['throws']} throws) |")
+                     f"{v['l2_med']:.0f} [{v['l2_ci'][0]:.0f}, {v['l2_ci'][1]:.0f}] ({v['throws']} throws) | "
+                     f"{'-' if v['closer_than_prior'] is None else format(v['closer_than_prior'], '.0%')} |")
     return "\n".join(lines) + "\n"
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--nyu", default=str(REPO.parent / "shared" / "data" / "real-nyu"))
-    ap.add_argument("--procrooms", type=int, default=30)
+    ap.add_argument("--procrooms", type=int, default=100)
     ap.add_argument("--boxes", type=int, default=20)
     ap.add_argument("--seed", type=int, default=7)
     ap.add_argument("--methods", default=None, help="semicolon-separated subset of the methods (default: all)")
     ap.add_argument("--sets", default="nyu,procrooms,boxes", help="comma-separated: nyu, procrooms, boxes")
+    ap.add_argument("--workers", type=int, default=2, help="processes running views (default 2)")
     ap.add_argument("--out", default=None, help="write every per-view row and the summary as JSON here")
     args = ap.parse_args()
     logging.disable(logging.WARNING)
@@ -197,7 +236,16 @@ def main() -> None:
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory() as tmp:
         for name, views in sets.items():
-            rows = [run_view(Path(tmp), *v) for v in views()]
+            jobs = [(Path(tmp), list(METHODS), *v) for v in views()]
+            rows = []
+            # Views run in worker processes, a fresh pool for every two views a worker: pybullet keeps
+            # every mesh it was given (bouncecomp.workers says so), about 1 GB over a view's shots.
+            # (max_tasks_per_child would do it in one pool, but hangs on Python 3.11.)
+            step = 2 * args.workers
+            for k in range(0, len(jobs), step):
+                with ProcessPoolExecutor(args.workers, mp_context=multiprocessing.get_context("spawn"),
+                                         initializer=logging.disable, initargs=(logging.WARNING,)) as pool:
+                    rows += list(pool.map(run_view, *zip(*jobs[k:k + step])))
             result[name] = {"rows": rows, "summary": summarise(rows)}
             print(markdown(name, result[name]["summary"]), flush=True)
     print(f"({time.perf_counter() - t0:.0f} s)")

@@ -59,6 +59,12 @@ FOCAL_MAX_REL_SIGMA = 0.015
 real NYU frames the refit claimed 2.1% and 2.7% where it missed by 35% and 92% (and 1.3% where it was
 within 5%); on box rooms it claims 0.2-1.3% and is within 2%. The bar lets only the clear cases pass."""
 HYPOTHESES = 400
+MIN_AGREEING = 20
+"""Segments agreeing with the frame for full confidence (fewer scale it down)."""
+MIN_HORIZONTAL_ONLY = 10
+"""With fewer than 3 vertical segments, each horizontal direction needs this many for the frame to count
+as seen (on 100 ProcRooms product views, 6 of the 7 usable frames with no vertical segment tilted the
+floor 11-52 degrees; box rooms, whose furniture is square to the walls, have 30 or more)."""
 
 
 @dataclass(frozen=True)
@@ -288,7 +294,12 @@ def calibrate(rgb: np.ndarray, focal_px: Optional[float] = None, *, seed: int = 
     focal_sigma = math.sqrt(max(float(cov[3, 3]), 0.0)) if fit_focal and math.isfinite(cov[3, 3]) else math.inf
     supported = sum(c >= 3 for c in counts)
     # Enough agreeing segments in at least two directions, and a tight up direction.
-    count_term = min(1.0, np.sum(labels >= 0) / 12.0) * (1.0 if supported >= 2 else 0.3)
+    count_term = min(1.0, np.sum(labels >= 0) / MIN_AGREEING) * (1.0 if supported >= 2 else 0.3)
+    # Gravity is seen directly only along vertical segments. Without them the vertical is the cross
+    # product of two horizontal directions, and a rug or a chair turned on the floor gives a horizontal
+    # direction outside the room's frame: two such make a frame that fits and tilts the floor.
+    if counts[0] < 3 and min(counts[1:]) < MIN_HORIZONTAL_ONLY:
+        count_term *= 0.3
     sigma_term = math.exp(-0.5 * (up_sigma / 1.5) ** 2) if math.isfinite(up_sigma) else 0.0
     # Capped below 1: a measured depth's own floor (rated 1) outranks the lines.
     confidence = float(min(0.99, count_term * sigma_term))

@@ -19,6 +19,11 @@ log = logging.getLogger("bouncecomp")
 
 # The floor must lie within this angle of the expected down direction.
 FLOOR_MAX_TILT_DEG = 30.0
+# Without lines, and no floor within FLOOR_MAX_TILT_DEG of the expected down (the given pitch, else the
+# camera's own axis), the search widens to this: a wall the camera faces is 90 - pitch degrees from the
+# camera's axis, so below 40 degrees of pitch no wall passes, and the lowest plane still wins over a
+# table top.
+WIDE_SEARCH_DEG = 50.0
 # RANSAC looks for the floor in the lower part of the image only.
 FLOOR_SEARCH_FROM_ROW = 0.45
 FLOOR_MIN_INLIER_FRACTION = 0.05
@@ -412,6 +417,8 @@ def scene_geometry(z: np.ndarray, valid: np.ndarray, K: Intrinsics, settings: Ge
         expected = gravity_from_pitch(camera.pitch_or_level, 1.0)
         lower = verts[verts[:, 1] / np.maximum(verts[:, 2], 1e-6) * K.fy + K.cy >= FLOOR_SEARCH_FROM_ROW * K.height]
         floor = find_floor(lower, expected, seed=seed)
+        if floor is None:  # a camera pitched 25-40 degrees down (and none given) sees its floor beyond it
+            floor = find_floor(lower, expected, seed=seed, max_tilt_deg=WIDE_SEARCH_DEG)
         if floor is not None:
             gravity, source = -floor.normal * g, "floor"
         else:

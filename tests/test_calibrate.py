@@ -195,3 +195,43 @@ def test_a_shot_with_the_lines_is_identical_run_to_run(box_photo):
     assert a.geometry.gravity_source == "lines"
     assert np.array_equal(a.frames.position, b.frames.position)
     assert np.array_equal(a.depth.z, b.depth.z) and a.camera.to_dict() == b.camera.to_dict()
+
+
+def _segments(directions, counts, *, pitch=20.0, f=500.0, size=(640, 480), seed=0):
+    """(n, 4) image segments of 3D lines along ``directions`` (camera space, count each), through random
+    points 2-6 m in front of a camera of focal length ``f``: what LSD would give on a clean room."""
+    rng = np.random.default_rng(seed)
+    W, H = size
+    out = []
+    for d, n in zip(directions, counts):
+        d = np.asarray(d, float) / np.linalg.norm(d)
+        while n:
+            p = np.array([rng.uniform(-2, 2), rng.uniform(-1.5, 1.5), rng.uniform(2, 6)])
+            a, b = p - 0.4 * d, p + 0.4 * d
+            if min(a[2], b[2]) < 0.5:
+                continue
+            uv = [(f * q[0] / q[2] + (W - 1) / 2, f * q[1] / q[2] + (H - 1) / 2) for q in (a, b)]
+            if all(0 <= u < W and 0 <= v < H for u, v in uv) and math.dist(*uv) > 40:
+                out.append([*uv[0], *uv[1]])
+                n -= 1
+    return np.asarray(out, np.float32)
+
+
+def test_a_frame_without_vertical_segments_needs_both_horizontals_well_seen():
+    """Two horizontal directions seen in a few segments each and no vertical line: the frame fits them
+    exactly, but its vertical is only their cross product, and on real floors (a rug or a chair turned
+    on the boards) two such directions need not be square to each other. So the lines do not hold the
+    floor (confidence below usable) unless both are seen in many segments (a room of square furniture)
+    or vertical segments (door frames, legs) show gravity itself; then the down is the frame's."""
+    pitch = 20.0
+    down = down_from_angles(pitch, 0.0)
+    right = np.array([1.0, 0.0, 0.0])
+    ahead = np.cross(down, right)  # the room's second horizontal direction
+    rgb = np.zeros((480, 640, 3), np.uint8)
+    few = calibrate(rgb, 500.0, segments=_segments([right, ahead], [8, 5], pitch=pitch))
+    assert [int(np.sum(few.labels == k)) for k in range(3)] == [0, 8, 5] and _angle(few.down, down) < 1.0
+    assert not few.usable
+    many = calibrate(rgb, 500.0, segments=_segments([right, ahead], [14, 12], pitch=pitch, seed=1))
+    assert many.usable and _angle(many.down, down) < 1.0
+    legs = calibrate(rgb, 500.0, segments=_segments([right, ahead, down], [8, 5, 6], pitch=pitch, seed=2))
+    assert legs.usable and _angle(legs.down, down) < 1.0

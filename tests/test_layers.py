@@ -110,3 +110,36 @@ main()
     assert {"torch", "pyrender", "bouncecomp.resim.resimulate"} <= set(loaded)
     unwanted = ("bouncecomp.synth", "bouncecomp.evaluate", "bouncecomp.training", "ray", "transformers")
     assert not [m for m in loaded if m.startswith(unwanted)], loaded
+
+
+@pytest.mark.skipif(not (weights_available() and models_available()), reason="the shipped networks are not here")
+def test_a_second_throw_into_a_cached_scene_imports_no_torch(tmp_path):
+    """The scene cache holds the depth and the image encoding, and G and H run in NumPy (resim/infer.py),
+    so a second throw into the same photo with the full method never imports torch."""
+    import os
+
+    import cv2
+
+    from bouncecomp.evaluate.boxrooms import render_box_room
+
+    cv2.imwrite(str(tmp_path / "room.png"), render_box_room(3, width=320, height=240).rgb[..., ::-1])
+    env = dict(os.environ, BOUNCECOMP_CACHE=str(tmp_path / "cache"))
+
+    def shot(speed: str) -> set:
+        probe = f"""
+import atexit, json, sys
+atexit.register(lambda: print(json.dumps(sorted(sys.modules))))
+sys.argv = ["bouncecomp", {str(tmp_path / 'room.png')!r}, "--out", {str(tmp_path / speed)!r}, "-q",
+            "--duration", "0.5", "--speed", {speed!r}, "--json"]
+from bouncecomp.cli import main
+main()
+"""
+        run = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=300, env=env)
+        assert run.returncode == 0, run.stderr
+        lines = run.stdout.strip().splitlines()
+        return set(json.loads(lines[-1])), run.stdout
+
+    first, _ = shot("0.6")
+    second, out = shot("1.2")
+    assert "torch" in first and '"hit"' in out
+    assert "torch" not in second and "bouncecomp.resim.resimulate" in second

@@ -22,8 +22,6 @@ def models():
 
 
 def test_shipped_networks_give_finite_outputs_of_the_right_shapes(models):
-    import torch
-
     rng = np.random.default_rng(0)
     enc = rng.normal(size=models.config.image_size).astype(np.float32)
     x = np.cumsum(rng.normal(0, 0.02, (T, 3)), 0) + [0.0, 0.0, 2.5]
@@ -34,8 +32,45 @@ def test_shipped_networks_give_finite_outputs_of_the_right_shapes(models):
     z = np.abs(rng.normal(3, 1, (60, 80))).astype(np.float32) + 0.5
     lo, hi = resimulate.correct_depth_range(models, enc, z, np.ones(z.shape, bool), x)
     assert np.isfinite([lo, hi]).all() and 0 < lo < hi
+    assert models.H.net.in_features == models.config.image_size + DEPTH_STATS + T * 3 + 3
+
+
+def test_numpy_inference_computes_what_the_torch_networks_compute(models):
+    """A shot runs G and H in NumPy (resim/infer.py); training's torch modules, loaded from the same
+    files, give the same outputs within float32 rounding, for the shipped weights and random ones."""
+    import torch
+
+    from bouncecomp.resim import infer
+    from bouncecomp.resim.nets import DepthCorrection, ResimConfig, TrajectoryUpdate, depth_statistics
+
+    rng = np.random.default_rng(1)
+    cfg = models.config
+    shipped_G, shipped_H = TrajectoryUpdate(cfg), DepthCorrection(cfg)
+    shipped_G.load_state_dict(weights.load_safetensors(weights.models_dir() / "resim_G.safetensors"))
+    shipped_H.load_state_dict(weights.load_safetensors(weights.models_dir() / "resim_H.safetensors"))
+    small = ResimConfig(image_size=12, hidden=20, encoding=8, layers=4)
+    random_G, random_H = TrajectoryUpdate(small), DepthCorrection(small)
     with torch.no_grad():
-        assert models.H.net[0].in_features == models.config.image_size + DEPTH_STATS + T * 3 + 3
+        for p in list(random_G.parameters()) + list(random_H.parameters()):
+            p.copy_(torch.randn_like(p) * 0.3)
+    for G, H, c in ((shipped_G, shipped_H, cfg), (random_G, random_H, small)):
+        G.eval(), H.eval()
+        nG = infer.TrajectoryUpdate({k: v.numpy() for k, v in G.state_dict().items()})
+        nH = infer.DepthCorrection({k: v.numpy() for k, v in H.state_dict().items()})
+        for _ in range(3):
+            enc = rng.normal(size=c.image_size).astype(np.float32)
+            x = (np.cumsum(rng.normal(0, 0.05, (T, 3)), 0) + [0.2, 0.4, 3.0]).astype(np.float32)
+            z = float(rng.normal())
+            depth = np.abs(rng.normal(3, 1, 5000)).astype(np.float32) + 0.4
+            with torch.no_grad():
+                tx = G(torch.as_tensor(enc[None]), torch.as_tensor(x[None]), torch.full((1, 1), z))[0].numpy()
+                stats = depth_statistics(torch.as_tensor(depth[None]))
+                tz = H(torch.as_tensor(enc[None]), stats, torch.as_tensor(tx[None]))[0].numpy()
+            np.testing.assert_allclose(infer.depth_statistics(depth), stats[0].numpy(), rtol=0, atol=1e-5)
+            nx = nG(enc, x, z)
+            np.testing.assert_allclose(nx, tx, rtol=0, atol=2e-5)
+            np.testing.assert_array_equal(nx[0], x[0])
+            np.testing.assert_allclose(nH(enc, infer.depth_statistics(depth), nx), tz, rtol=1e-4)
 
 
 def test_the_card_says_how_they_were_made():

@@ -2,9 +2,13 @@
 calibration update. The shot imports this much even when no network runs."""
 from __future__ import annotations
 
+from dataclasses import asdict, dataclass
+
 T = 30
 """States per trajectory: 1.5 s at 20 Hz."""
 HZ = 20.0
+DEPTH_STATS = 18
+"""Length of H's encoding of the depth map: 16 quantiles of log depth, log min and log max."""
 
 
 def rescale_depth(z0, z_min: float, z_max: float):
@@ -22,3 +26,20 @@ def rescale_depth_by_scale(z0, z_min: float, z_max: float):
     """
     lo, hi = float(z0.min()), float(z0.max())
     return z0 * ((lo * z_min + hi * z_max) / max(lo * lo + hi * hi, 1e-12))
+
+
+@dataclass(frozen=True)
+class ResimConfig:
+    """The shape of the re-simulation networks (``nets``; ``infer`` runs them without torch)."""
+
+    image_size: int = 160
+    """Length of the image encoding."""
+    hidden: int = 256
+    """Width of every MLP layer."""
+    encoding: int = 128
+    """Length of the trajectory encoding (the first MLP's output)."""
+    layers: int = 3
+    """Layers per MLP."""
+
+    def to_dict(self) -> dict:
+        return asdict(self)

@@ -11,30 +11,10 @@ identity instead of at noise.
 """
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
-
 import torch
 from torch import nn
 
-from .clip import HZ, T, rescale_depth  # noqa: F401  (part of this module's interface)
-
-DEPTH_STATS = 18
-"""Length of the depth-map encoding: 16 quantiles of log depth, log min and log max."""
-
-
-@dataclass(frozen=True)
-class ResimConfig:
-    image_size: int = 160
-    """Length of the image encoding."""
-    hidden: int = 256
-    """Width of every MLP layer."""
-    encoding: int = 128
-    """Length of the trajectory encoding (the first MLP's output)."""
-    layers: int = 3
-    """Layers per MLP."""
-
-    def to_dict(self) -> dict:
-        return asdict(self)
+from .clip import DEPTH_STATS, HZ, T, ResimConfig, rescale_depth  # noqa: F401  (part of this module's interface)
 
 
 def mlp(cin: int, cout: int, hidden: int, layers: int) -> nn.Sequential:

@@ -11,7 +11,7 @@ import math
 from dataclasses import dataclass, replace
 from functools import lru_cache
 from pathlib import Path
-from typing import TYPE_CHECKING, Optional
+from typing import Optional
 
 import numpy as np
 
@@ -23,10 +23,9 @@ from ..errors import BackendUnavailable, ShotError
 from ..geometry import SceneGeometry, Upright, scene_geometry
 from ..physics import Launch, simulate
 from ..trajectory import Trajectory
-from .clip import HZ, T, rescale_depth, rescale_depth_by_scale
+from . import infer
+from .clip import HZ, T, ResimConfig, rescale_depth, rescale_depth_by_scale
 
-if TYPE_CHECKING:
-    from .nets import DepthCorrection, ResimConfig, TrajectoryUpdate
 
 MODES = ("full", "traj", "depth", "off")
 ENERGY_RISE_LIMIT = 0.25
@@ -44,27 +43,21 @@ def models_available() -> bool:
 
 @dataclass(frozen=True)
 class ResimModels:
-    G: TrajectoryUpdate
-    H: DepthCorrection
+    G: infer.TrajectoryUpdate
+    H: infer.DepthCorrection
     config: ResimConfig
 
 
 @lru_cache(maxsize=1)
 def load_models(folder: Optional[str] = None) -> ResimModels:
-    """G and H from ``models/`` (loaded once per process)."""
+    """G and H from ``models/`` (loaded once per process), for NumPy inference (``infer``)."""
     root = Path(folder) if folder else weights.models_dir()
     if not all((root / n).is_file() for n in NAMES.values()):
         raise BackendUnavailable("the re-simulation networks",
                                  f"their weights ({', '.join(NAMES.values())}) are not in {root}; use --resim off")
     card = weights.read_card("resim", root)
-    from .nets import DepthCorrection, ResimConfig, TrajectoryUpdate
-
-    cfg = ResimConfig(**card["config"])
-    G, H = TrajectoryUpdate(cfg), DepthCorrection(cfg)
-    G.load_state_dict(weights.load_safetensors(root / NAMES["G"]))
-    H.load_state_dict(weights.load_safetensors(root / NAMES["H"]))
-    G.eval(), H.eval()
-    return ResimModels(G, H, cfg)
+    return ResimModels(infer.TrajectoryUpdate(infer.load_tensors(root / NAMES["G"])),
+                       infer.DepthCorrection(infer.load_tensors(root / NAMES["H"])), ResimConfig(**card["config"]))
 
 
 def network_states(traj: Trajectory) -> np.ndarray:
@@ -78,35 +71,14 @@ def network_states(traj: Trajectory) -> np.ndarray:
 
 def correct_depth_range(models: ResimModels, encoding: np.ndarray, z0: np.ndarray, valid: np.ndarray,
                         x0: np.ndarray) -> tuple[float, float]:
-    """H(I, Z0, X0) -> (Z_min, Z_max) in metres."""
-    import torch
-
-    with torch.no_grad():
-        return _correct_depth_range(models, encoding, z0, valid, x0)
-
-
-def _correct_depth_range(models, encoding, z0, valid, x0):
-    import torch
-
-    zs = torch.as_tensor(z0[valid].astype(np.float32)[None])
-    from .nets import depth_statistics
-
-    stats = depth_statistics(zs)
-    img = torch.as_tensor(encoding[None].astype(np.float32))
-    x = torch.as_tensor(x0[None].astype(np.float32))
-    g = models.G(img, x, torch.zeros(1, 1))
-    zr = models.H(img, stats, g)[0].numpy()
-    return float(zr[0]), float(zr[1])
+    """H(I, Z0, G(I, X0) at z = 0) -> (Z_min, Z_max) in metres."""
+    g = models.G(encoding, x0, 0.0)
+    return models.H(encoding, infer.depth_statistics(z0[valid]), g)
 
 
 def update_trajectory(models: ResimModels, encoding: np.ndarray, x: np.ndarray, z: float) -> np.ndarray:
     """G_z(I, X): (T, 3) -> (T, 3)."""
-    import torch
-
-    with torch.no_grad():
-        out = models.G(torch.as_tensor(encoding[None].astype(np.float32)), torch.as_tensor(x[None].astype(np.float32)),
-                       torch.full((1, 1), float(z)))
-    return out[0].numpy().astype(np.float64)
+    return models.G(encoding, x, float(z)).astype(np.float64)
 
 
 def energy_excess_of(x: np.ndarray, gravity: np.ndarray, launch: Optional[Launch] = None,
@@ -415,7 +387,8 @@ def resimulate(cfg: ShotConfig, rgb: np.ndarray, Kw: Intrinsics, depth: DepthMap
         keep = physical_prefix(excess, first=0)
         if keep < 3:
             info["fallback"] = (f"G's correction gains {rise:.2f} J/kg of energy from its start, even at "
-                                f"{CORRECTION_WEIGHTS[-1]:g} of its size: the simulation on H's corrected depth is kept")
+                                f"{CORRECTION_WEIGHTS[-1]:g} of its size: the simulation on H's corrected depth "
+                                "is kept")
             return sim1, geo1, depth1, info
         x = x[:keep]
         cut = (f"it gains {rise:.2f} J/kg of energy (limit {ENERGY_RISE_LIMIT}), so it is kept to "
@@ -445,7 +418,8 @@ def resimulate(cfg: ShotConfig, rgb: np.ndarray, Kw: Intrinsics, depth: DepthMap
     return corrected, geo1, depth1, info
 
 
-__all__ = ["ENERGY_RISE_LIMIT", "MODES", "ResimModels", "bounce_states", "concat", "continue_launch",
+__all__ = ["CORRECTION_WEIGHTS", "ENERGY_RISE_LIMIT", "MODES", "ResimModels", "bounce_states", "concat",
+           "continue_launch",
            "correct_depth_range", "corrected_trajectory", "energy_excess_of", "load_models", "models_available",
            "leaves_view", "network_states", "on_open_edge", "physical_prefix", "push_out_of_mesh", "rescale_depth", "rescale_depth_by_scale",
            "rolling_orientation",

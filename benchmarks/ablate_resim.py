@@ -1,0 +1,97 @@
+"""Ablations of the full method's guards, with the shipped networks: what each rule of `--resim full` does.
+
+Each variant re-runs Table 1's Ours row (the product's `--resim full`, as `bouncecomp eval` runs it) on
+the same samples with one rule changed, and prints the mean L2 3D (x1e-4 m^2, with its 95% bootstrap
+interval), the share of clips gaining energy (the evaluation's test) and of clips whose correction
+was not shown whole:
+
+- ``shipped``: every rule as shipped;
+- ``no smaller weight``: a correction that gains energy from its first step is dropped whole for the
+  simulation on H's depth (``CORRECTION_WEIGHTS = (1,)``, the rule before);
+- ``no energy cut``: G's correction is shown whatever energy it gains (``ENERGY_RISE_LIMIT`` infinite);
+- ``z = 0``: G's noise input at its mean instead of one seeded draw.
+
+    .venv/bin/python benchmarks/ablate_resim.py --data DIR [--split test] [--limit 500]
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(REPO))
+
+
+def variants():
+    from bouncecomp.resim import resimulate as rs
+
+    shipped = dict(CORRECTION_WEIGHTS=rs.CORRECTION_WEIGHTS, ENERGY_RISE_LIMIT=rs.ENERGY_RISE_LIMIT)
+    update = rs.update_trajectory
+
+    def at_mean(models, encoding, x, z):
+        return update(models, encoding, x, 0.0)
+
+    return {"shipped": (shipped, update),
+            "no smaller weight": (dict(shipped, CORRECTION_WEIGHTS=(1.0,)), update),
+            "no energy cut": (dict(shipped, ENERGY_RISE_LIMIT=float("inf")), update),
+            "z = 0": (shipped, at_mean)}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--data", required=True, type=Path)
+    ap.add_argument("--split", default="test")
+    ap.add_argument("--limit", type=int, default=None)
+    ap.add_argument("--out", type=Path, default=None, help="write the per-variant numbers here as JSON")
+    args = ap.parse_args()
+    logging.getLogger("bouncecomp").setLevel(logging.ERROR)
+
+    from bouncecomp.evaluate import trajectory_metrics as tm
+    from bouncecomp.evaluate.table1 import load_split, run_methods
+    from bouncecomp.resim import resimulate as rs
+    from bouncecomp.synth import load_manifest
+    from bouncecomp.synth.samples import config_from_dict
+
+    s = load_split(args.data, args.split)
+    keep = np.flatnonzero(s["ok"] & np.isfinite(s["trajectory0"]).all((1, 2)))
+    if args.limit:
+        keep = keep[:args.limit]
+    synth_cfg = config_from_dict(load_manifest(args.data)["config"])
+    out = {}
+    for name, (constants, update) in variants().items():
+        saved = {k: getattr(rs, k) for k in constants} | {"update_trajectory": rs.update_trajectory}
+        for k, v in constants.items():
+            setattr(rs, k, v)
+        rs.update_trajectory = update
+        try:
+            l2, gain, fell = [], [], 0
+            for i in keep:
+                fb: set = set()
+                x = run_methods(s, int(i), prior=np.zeros((1, 3)), equalise=None, regressions={},
+                                synth_cfg=synth_cfg, only={"Ours"}, fallbacks=fb)["Ours"]
+                if not np.isfinite(x).all():
+                    continue
+                gt = s["trajectory"][i].astype(np.float64)
+                l2.append(float(tm.l2_3d(x, gt)) * tm.SCALE["l2_3d"])
+                gain.append(bool(tm.speed_gain(x, s["gravity"][i])))
+                fell += "Ours" in fb
+        finally:
+            for k, v in saved.items():
+                setattr(rs, k, v)
+        l2 = np.asarray(l2)
+        _, lo, hi = tm.bootstrap_ci(l2, 1000, 0)
+        out[name] = {"n": len(l2), "l2_3d": float(l2.mean()), "ci": [float(lo), float(hi)],
+                     "energy_gain": float(np.mean(gain)), "not_shown_whole": fell / max(len(l2), 1)}
+        print(f"| {name} | {l2.mean():.0f} [{lo:.0f}, {hi:.0f}] | {np.mean(gain):.1%} | {fell} of {len(l2)} |",
+              flush=True)
+    if args.out:
+        args.out.write_text(json.dumps(out, indent=1) + "\n")
+
+
+if __name__ == "__main__":
+    main()
