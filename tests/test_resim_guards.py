@@ -138,7 +138,7 @@ def test_full_falls_back_when_gs_first_step_already_gains_energy(stand_ins):
     g = np.array([0.0, 9.81, 0.0])
     assert rs.energy_excess_of(rs.network_states(sim) + jump, g).sum() <= rs.ENERGY_RISE_LIMIT  # the old check
     assert info["energy_rise_J_per_kg"] > rs.ENERGY_RISE_LIMIT
-    assert "from its start" in info["fallback"]
+    assert "from its start" in info["fallback"] and "correction_weight" not in info
     np.testing.assert_array_equal(final.position, rs.starting_at(sim, launch).position)
 
 

@@ -296,8 +296,9 @@ def resimulate(cfg: ShotConfig, rgb: np.ndarray, Kw: Intrinsics, depth: DepthMap
     The returned trajectory starts exactly at ``launch.position``: when H's rescaled scene encloses
     the launch (its simulation would have to move the ball), the depth range is kept, and the push-out
     of G's states leaves the first one alone. In ``full``, a correction by G that gains the ball energy
-    over the launch's (0.5 |v0|^2 + |g| h0) is kept only up to where the gain starts, and the ball is
-    simulated on from there; one that carries the ball out of the mesh's view, where the simulation
+    over the launch's (0.5 |v0|^2 + |g| h0) from its first step is taken at a smaller weight
+    (``CORRECTION_WEIGHTS``) or, failing that, dropped for the simulation; one that gains later is
+    kept only up to where the gain starts, and the ball is simulated on from there; one that carries the ball out of the mesh's view, where the simulation
     on the same scene stays in, is dropped for that simulation; ``info`` says so.
 
     Returns the final trajectory (physics rate past 1.5 s), the geometry and depth
@@ -386,6 +387,7 @@ def resimulate(cfg: ShotConfig, rgb: np.ndarray, Kw: Intrinsics, depth: DepthMap
         # (a throw unlike those G was trained on, say). Keep the motion up to there and simulate on.
         keep = physical_prefix(excess, first=0)
         if keep < 3:
+            info.pop("correction_weight", None)
             info["fallback"] = (f"G's correction gains {rise:.2f} J/kg of energy from its start, even at "
                                 f"{CORRECTION_WEIGHTS[-1]:g} of its size: the simulation on H's corrected depth "
                                 "is kept")
