@@ -416,9 +416,9 @@ def scene_geometry(z: np.ndarray, valid: np.ndarray, K: Intrinsics, settings: Ge
     else:
         expected = gravity_from_pitch(camera.pitch_or_level, 1.0)
         lower = verts[verts[:, 1] / np.maximum(verts[:, 2], 1e-6) * K.fy + K.cy >= FLOOR_SEARCH_FROM_ROW * K.height]
-        floor = find_floor(lower, expected, seed=seed)
-        if floor is None:  # a camera pitched 25-40 degrees down (and none given) sees its floor beyond it
-            floor = find_floor(lower, expected, seed=seed, max_tilt_deg=WIDE_SEARCH_DEG)
+        # A camera pitched 25-40 degrees down (and none given) sees its floor beyond the usual window.
+        floor = find_floor(lower, expected, seed=seed) or find_floor(lower, expected, seed=seed,
+                                                                     max_tilt_deg=WIDE_SEARCH_DEG)
         if floor is not None:
             gravity, source = -floor.normal * g, "floor"
         else:

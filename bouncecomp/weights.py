@@ -19,15 +19,21 @@ from .workers import atomic_write
 __all__ = ["card_path", "load_safetensors", "models_dir", "read_card", "save_safetensors", "write_card"]
 
 
-def load_safetensors(path: str | Path) -> dict:
-    """A safetensors file -> dict[str, torch.Tensor] on the CPU."""
+def load_safetensors(path: str | Path, *, numpy: bool = False) -> dict:
+    """A safetensors file -> dict[str, torch.Tensor] on the CPU, or with ``numpy`` dict[str, np.ndarray]
+    (no torch import: the re-simulation networks run in NumPy in a shot)."""
     from safetensors import SafetensorError
-    from safetensors.torch import load_file
 
     path = Path(path)
     if not path.is_file():
         raise InputError("weights file not found", path=path)
     try:
+        if numpy:
+            from safetensors.numpy import load_file as load_numpy
+
+            return load_numpy(str(path))
+        from safetensors.torch import load_file
+
         return load_file(str(path), device="cpu")
     except (SafetensorError, OSError, ValueError) as exc:
         raise InputError(f"not a readable safetensors file ({exc})", path=path) from None

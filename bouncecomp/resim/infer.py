@@ -9,8 +9,6 @@ a cold shot on two cores.
 """
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 
 from .clip import DEPTH_STATS, T
@@ -79,16 +77,3 @@ def depth_statistics(z: np.ndarray) -> np.ndarray:
     lz = np.log(np.maximum(np.asarray(z, np.float32), np.float32(1e-3)))
     q = np.quantile(lz, np.linspace(0.02, 0.98, DEPTH_STATS - 2, dtype=np.float32))
     return np.concatenate([q, [lz.min(), lz.max()]]).astype(np.float32)
-
-
-def load_tensors(path: str | Path) -> dict[str, np.ndarray]:
-    """A safetensors file -> dict[str, np.ndarray] (no torch)."""
-    from safetensors import SafetensorError
-    from safetensors.numpy import load_file
-
-    from ..errors import InputError
-
-    try:
-        return load_file(str(path))
-    except (SafetensorError, OSError, ValueError) as exc:
-        raise InputError(f"not a readable safetensors file ({exc})", path=path) from None

@@ -56,8 +56,9 @@ def load_models(folder: Optional[str] = None) -> ResimModels:
         raise BackendUnavailable("the re-simulation networks",
                                  f"their weights ({', '.join(NAMES.values())}) are not in {root}; use --resim off")
     card = weights.read_card("resim", root)
-    return ResimModels(infer.TrajectoryUpdate(infer.load_tensors(root / NAMES["G"])),
-                       infer.DepthCorrection(infer.load_tensors(root / NAMES["H"])), ResimConfig(**card["config"]))
+    return ResimModels(infer.TrajectoryUpdate(weights.load_safetensors(root / NAMES["G"], numpy=True)),
+                       infer.DepthCorrection(weights.load_safetensors(root / NAMES["H"], numpy=True)),
+                       ResimConfig(**card["config"]))
 
 
 def network_states(traj: Trajectory) -> np.ndarray:
