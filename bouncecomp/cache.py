@@ -11,8 +11,9 @@ are inside them), the resolved depth backend and what its depth depends on (the 
 weights fingerprint, the depth file's SHA-256, the hf model's name and files), every ShotConfig
 field in ``pipeline.SCENE_SETTINGS`` and ``physics.gravity``, the cache format, bouncecomp's version
 and the SHA-256 of its own source files (an upgraded or edited stage never gets an old scene), the
-numerical libraries' versions, and for the torch backends the thread setting (torch's CPU kernels
-give different last bits with a different thread count).
+numerical libraries' versions, and the thread setting (a BLAS or torch's CPU kernels may give
+different last bits with a different thread count; the learned network runs on NumPy's BLAS, the
+hf backend on torch, whose version is in its key).
 
 Where (:func:`cache_dir`): ``$BOUNCECOMP_CACHE``, else ``$XDG_CACHE_HOME/bouncecomp``, else
 ``~/.cache/bouncecomp``; entries are ``<that>/scenes/<key>.scene``. Bounded by
@@ -131,12 +132,16 @@ def _code() -> str:
     return _code_digest
 
 
-def _torch_build() -> dict:
-    """torch's build and thread setting, read without importing torch (a hit must not pay for it).
+def _threads() -> dict:
+    """The CPUs and thread settings a BLAS (NumPy's OpenBLAS, torch's kernels) sizes its pool from: a
+    different count may give different last bits of a network's output."""
+    cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    return {"cpus": cpus, **{k: os.environ.get(k) for k in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS",
+                                                          "MKL_NUM_THREADS", "CUDA_VISIBLE_DEVICES")}}
 
-    torch sizes its CPU pool from OMP_NUM_THREADS / MKL_NUM_THREADS, else from the CPUs; a
-    different count gives different last bits of the depth network's output.
-    """
+
+def _torch_build() -> dict:
+    """torch's build and thread setting, read without importing torch (a hit must not pay for it)."""
     import importlib.util
 
     spec = importlib.util.find_spec("torch")
@@ -146,9 +151,7 @@ def _torch_build() -> dict:
             version = (Path(spec.origin).parent / "version.py").read_text(encoding="utf-8")
         except OSError:
             pass
-    cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-    return {"version": hashlib.sha256(version.encode()).hexdigest(), "cpus": cpus,
-            **{k: os.environ.get(k) for k in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "CUDA_VISIBLE_DEVICES")}}
+    return {"version": hashlib.sha256(version.encode()).hexdigest(), **_threads()}
 
 
 def _backend_inputs(name: str, cfg) -> dict:
@@ -156,7 +159,7 @@ def _backend_inputs(name: str, cfg) -> dict:
     if name == "learned":
         from .depth.learned import weights_path
 
-        return {"weights": fingerprint(weights_path()), "torch": _torch_build()}
+        return {"weights": fingerprint(weights_path()), "threads": _threads()}
     if name == "file":  # (no path: the backend says so, with its message, when it is built)
         return {"file": fingerprint(cfg.depth.path) if cfg.depth.path else None}
     if name == "hf":

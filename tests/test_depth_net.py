@@ -102,6 +102,45 @@ def test_weights_save_and_load_bit_exactly(tmp_path):
     np.testing.assert_array_equal(predict(net, rgb, 55.0)[0], predict(back, rgb, 55.0)[0])
 
 
+@pytest.mark.parametrize("cfg", [TINY, replace(TINY, repeats=(2, 1, 0, 1), widths=(8, 12, 16, 24, 40))])
+def test_the_numpy_forward_pass_computes_what_the_torch_network_computes(cfg, tmp_path):
+    """A shot runs the depth network in NumPy (depth/infer.py); training's torch module, given random
+    weights and batch-norm statistics and saved as the shipped weights are, must agree with it within
+    float32 rounding, at every aspect ratio and size the photo may have."""
+    from bouncecomp.depth import infer
+
+    torch.manual_seed(3)
+    net = DepthNet(cfg)
+    with torch.no_grad():
+        for name, t in net.state_dict().items():
+            if name.endswith("running_var"):
+                t.copy_(torch.rand_like(t) + 0.5)
+            elif t.is_floating_point() and name not in ("mean", "std"):
+                t.copy_(torch.randn_like(t) * 0.3)
+    path = save_weights(net, tmp_path / "depth_net.safetensors", {"data": "test"})
+    fast = infer.load(path)
+    rng = np.random.default_rng(4)
+    for shape in ((48, 64, 3), (64, 48, 3), (37, 41, 3), (2, 5, 3), (200, 90, 3)):
+        rgb = rng.integers(0, 255, shape, dtype=np.uint8)
+        z_t, enc_t = predict(net, rgb, 55.0)
+        z_n, enc_n = infer.predict(fast, rgb, 55.0)
+        assert z_n.dtype == np.float32 and z_n.shape == shape[:2] and enc_n.shape == (net.encoding_size,)
+        np.testing.assert_allclose(z_n, z_t, rtol=2e-5)
+        np.testing.assert_allclose(enc_n, enc_t, rtol=1e-4, atol=1e-5)
+
+
+def test_depth_weights_that_do_not_match_their_card_are_an_input_error(tmp_path):
+    from bouncecomp import weights
+    from bouncecomp.depth import infer
+
+    path = save_weights(DepthNet(TINY), tmp_path / "depth_net.safetensors", {"data": "test"})
+    card = weights.read_card(path.name, tmp_path)
+    card["net_config"]["repeats"] = [2, 2, 2, 2]  # blocks the weights do not have
+    weights.write_card(card, path.name, tmp_path)
+    with pytest.raises(InputError, match="do not match"):
+        infer.load(path)
+
+
 def test_learned_backend_uses_weights_in_the_models_folder(tmp_path, monkeypatch):
     from bouncecomp import weights
     from bouncecomp.config import DepthSettings

@@ -14,6 +14,7 @@ from bouncecomp.resim.resimulate import models_available
 ABOVE = ("bouncecomp.synth", "bouncecomp.evaluate", "bouncecomp.training", "bouncecomp.cli", "bouncecomp.batch",
          "bouncecomp.place")
 STAGES = ("bouncecomp.calibrate", "bouncecomp.depth", "bouncecomp.depth.learned", "bouncecomp.depth.net",
+          "bouncecomp.depth.infer",
           "bouncecomp.depth.prior", "bouncecomp.depth.file", "bouncecomp.geometry", "bouncecomp.physics",
           "bouncecomp.resim.resimulate", "bouncecomp.render.ball", "bouncecomp.export", "bouncecomp.pipeline",
           "bouncecomp.cache")
@@ -70,7 +71,7 @@ shot = compose({str(tmp_path / 'room.png')!r}, ShotConfig(depth=DepthSettings(ba
                render=False)
 assert shot.resim["mode"] == "full" and len(shot.frames)
 """)
-    assert "bouncecomp.resim.resimulate" in loaded and "bouncecomp.depth.net" in loaded
+    assert "bouncecomp.resim.resimulate" in loaded and "bouncecomp.depth.infer" in loaded
     assert not [m for m in loaded if m.startswith(ABOVE)], loaded
 
 
@@ -89,7 +90,8 @@ def test_every_package_is_in_the_install_list():
 @pytest.mark.skipif(not (weights_available() and models_available()), reason="the shipped networks are not here")
 def test_the_cli_shot_loads_nothing_above_the_stages_and_no_optional_backend(tmp_path):
     """`bouncecomp PHOTO` with the shipped defaults (learned depth, --resim full): after the shot, nothing of
-    synth/, evaluate/ or the trainers is loaded, nor Ray or transformers."""
+    synth/, evaluate/ or the trainers is loaded, nor Ray or transformers, nor torch: the depth network
+    and G and H run in NumPy (depth/infer.py, resim/infer.py)."""
     import cv2
 
     from bouncecomp.evaluate.boxrooms import render_box_room
@@ -107,15 +109,15 @@ main()
     assert run.returncode == 0, run.stderr
     loaded = json.loads(run.stdout.strip().splitlines()[-1])
     assert (tmp_path / "out" / "room" / "trajectory.json").is_file()
-    assert {"torch", "pyrender", "bouncecomp.resim.resimulate"} <= set(loaded)
-    unwanted = ("bouncecomp.synth", "bouncecomp.evaluate", "bouncecomp.training", "ray", "transformers")
+    assert {"pyrender", "bouncecomp.resim.resimulate", "bouncecomp.depth.infer"} <= set(loaded)
+    unwanted = ("bouncecomp.synth", "bouncecomp.evaluate", "bouncecomp.training", "ray", "transformers", "torch")
     assert not [m for m in loaded if m.startswith(unwanted)], loaded
 
 
 @pytest.mark.skipif(not (weights_available() and models_available()), reason="the shipped networks are not here")
-def test_a_second_throw_into_a_cached_scene_imports_no_torch(tmp_path):
-    """The scene cache holds the depth and the image encoding, and G and H run in NumPy (resim/infer.py),
-    so a second throw into the same photo with the full method never imports torch."""
+def test_a_second_throw_into_a_cached_scene_skips_the_depth_network(tmp_path):
+    """The scene cache holds the depth and the image encoding, so a second throw into the same photo with
+    the full method never loads the depth network; neither throw imports torch."""
     import os
 
     import cv2
@@ -141,5 +143,6 @@ main()
 
     first, _ = shot("0.6")
     second, out = shot("1.2")
-    assert "torch" in first and '"hit"' in out
-    assert "torch" not in second and "bouncecomp.resim.resimulate" in second
+    assert "bouncecomp.depth.infer" in first and '"hit"' in out
+    assert "bouncecomp.depth.infer" not in second and "bouncecomp.resim.resimulate" in second
+    assert "torch" not in first | second

@@ -157,7 +157,7 @@ def test_a_full_shot_runs_the_depth_network_once_and_matches_a_second_pass(tmp_p
     import cv2
 
     from bouncecomp.config import DepthSettings, ShotConfig
-    from bouncecomp.depth import net
+    from bouncecomp.depth import infer
     from bouncecomp.evaluate.boxrooms import render_box_room
     from bouncecomp.pipeline import estimate_scene, throw_into
 
@@ -165,8 +165,8 @@ def test_a_full_shot_runs_the_depth_network_once_and_matches_a_second_pass(tmp_p
     photo = tmp_path / "room.png"
     cv2.imwrite(str(photo), v.rgb[..., ::-1])
     calls = []
-    real = net.predict
-    monkeypatch.setattr(net, "predict", lambda *a, **k: calls.append(1) or real(*a, **k))
+    real = infer.predict
+    monkeypatch.setattr(infer, "predict", lambda *a, **k: calls.append(1) or real(*a, **k))
     cfg = ShotConfig(depth=DepthSettings(backend="learned"), resim="full")
     scene = estimate_scene(photo, cfg)
     shot = throw_into(scene, cfg)

@@ -28,7 +28,6 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-from scipy import ndimage
 
 from ..camera import Intrinsics
 from ..config import CameraSettings, DepthSettings
@@ -61,6 +60,8 @@ def fill_invalid(z: np.ndarray, valid: np.ndarray) -> np.ndarray:
     z = np.asarray(z, dtype=np.float32)
     if valid.all():
         return z.copy()
+    from scipy import ndimage  # (about 0.2 s to import: only where a map has holes)
+
     idx = ndimage.distance_transform_edt(~valid, return_distances=False, return_indices=True)
     return z[idx[0], idx[1]]
 

@@ -2,7 +2,9 @@
 
 Weights ship as ``models/depth_net.safetensors`` with the card
 ``models/depth_net.json`` (architecture, training data, metrics, how to
-reproduce). ``auto`` resolves to this backend when they are present.
+reproduce). ``auto`` resolves to this backend when they are present. A shot runs the
+network in NumPy (``infer.py``: no torch to import); ``LearnedDepth.net`` is the torch
+module, for the evaluation's encoder and the tools that need gradients or batches.
 """
 from __future__ import annotations
 
@@ -32,6 +34,13 @@ def weights_available() -> bool:
 @lru_cache(maxsize=2)
 def _load(path: str):
     # Loaded once per process and reused for every photo (batch workers included).
+    from .infer import load
+
+    return load(path)
+
+
+@lru_cache(maxsize=2)
+def _load_torch(path: str):
     from .net import load_weights
 
     return load_weights(path)
@@ -44,7 +53,12 @@ class LearnedDepth:
 
     def __init__(self, path: Path | str):
         self.path = Path(path)
-        self.net = _load(str(path))
+        self.numpy_net = _load(str(path))
+
+    @property
+    def net(self):
+        """The torch ``DepthNet`` of the same weights (imports torch)."""
+        return _load_torch(str(self.path))
 
     def estimate(self, rgb: np.ndarray, K: Intrinsics, camera: CameraSettings) -> DepthMap:
         return self.estimate_with_encoding(rgb, K, camera)[0]
@@ -57,11 +71,11 @@ class LearnedDepth:
 
     def predict(self, rgb: np.ndarray, K: Intrinsics) -> tuple[np.ndarray, np.ndarray]:
         """-> (depth (H, W) float32 metres, image encoding (C,) float32)."""
-        from .net import predict
+        from .infer import predict
 
         if min(rgb.shape[:2]) < 2:
             raise InputError(f"a {rgb.shape[1]}x{rgb.shape[0]} image is too small for the depth network")
-        return predict(self.net, rgb, K.fx)
+        return predict(self.numpy_net, rgb, K.fx)
 
 
 @register("learned")

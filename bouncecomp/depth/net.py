@@ -28,11 +28,8 @@ from torch import nn
 
 from .. import weights
 from ..errors import InputError
-
-# fx / width of a 60 degree horizontal field of view: the data set's default camera.
-CANONICAL_FX_NORM = 0.5 / math.tan(math.radians(30.0))
-STRIDE = 32
-"""The encoder downsamples by this much; network inputs are padded to a multiple of it."""
+# The canonical camera and the input stride are shared with the NumPy forward pass (infer.py).
+from .infer import CANONICAL_FX_NORM, STRIDE  # noqa: F401
 
 
 @dataclass(frozen=True)
@@ -147,20 +144,10 @@ def network_input(rgb: np.ndarray, long_side: int) -> tuple[torch.Tensor, tuple[
 
     Returns the tensor and the (h, w) of the resized image inside the padding.
     """
-    import cv2
+    from .infer import network_input as padded
 
-    H, W = rgb.shape[:2]
-    if min(H, W) < 2:
-        raise ValueError(f"a {W}x{H} image is too small for depth estimation")
-    s = long_side / max(H, W)
-    h, w = max(2, round(H * s)), max(2, round(W * s))
-    small = cv2.resize(rgb, (w, h), interpolation=cv2.INTER_AREA if s < 1 else cv2.INTER_LINEAR)
-    ph, pw = -h % STRIDE, -w % STRIDE
-    # Reflect padding keeps image statistics at the border; needs the pad smaller than the side.
-    mode = "reflect" if ph < h and pw < w else "edge"
-    small = np.pad(small, ((0, ph), (0, pw), (0, 0)), mode=mode)
-    x = torch.from_numpy(np.ascontiguousarray(small)).permute(2, 0, 1)[None].float() / 255.0
-    return x, (h, w)
+    x, hw = padded(rgb, long_side)
+    return torch.from_numpy(x).permute(2, 0, 1)[None].contiguous(), hw
 
 
 @torch.no_grad()
