@@ -15,7 +15,10 @@ BSTAMP  := $(BVENV)/.bpy-installed
 
 .PHONY: setup test-setup demo test test-slow test-blender bench doctor clean
 
+# The project's bytecode is compiled here, not on each run: with PYTHONDONTWRITEBYTECODE set (CI, some
+# studios) or a read-only checkout, Python would compile every module again at each start (about 0.2 s).
 setup: $(STAMP)
+	@$(VPY) -m compileall -q bouncecomp >/dev/null
 
 $(STAMP): pyproject.toml Makefile
 	@missing=""; for p in $(DEBS); do dpkg -s $$p >/dev/null 2>&1 || missing="$$missing $$p"; done; \

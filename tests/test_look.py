@@ -325,6 +325,25 @@ def test_every_pattern_has_a_texture(pattern):
         assert 0.005 < _solid_angle_share(second) < 0.9, "the pattern's second colour is drawn"
 
 
+@pytest.mark.parametrize("within", [0.05, 0.22, 1.0])
+def test_the_blockwise_nearest_point_search_answers_each_texel_as_alone(within):
+    """_nearest tests a texel grid a block at a time first; every texel must get what a plain
+    k-d tree query gives it (angle and index), near the points, far from them and at the edge."""
+    from scipy.spatial import cKDTree
+
+    from bouncecomp.render.textures import _nearest, fibonacci_sphere, tennis_seam
+
+    d, _ = texel_directions(256)
+    for points in (tennis_seam(512), fibonacci_sphere(40)):
+        angle, idx = _nearest(d, points, within)
+        chord, i = cKDTree(points).query(d.reshape(-1, 3), distance_upper_bound=2 * math.sin(within / 2))
+        far = ~np.isfinite(chord)
+        assert 0 < far.sum() < far.size or within == 1.0
+        np.testing.assert_array_equal(idx.ravel(), np.where(far, -1, i))
+        np.testing.assert_array_equal(np.isinf(angle.ravel()), far)
+        np.testing.assert_allclose(angle.ravel()[~far], 2 * np.arcsin(chord[~far] / 2), rtol=0, atol=1e-12)
+
+
 def test_shipped_presets_draw_their_patterns():
     tennis = ball_texture(load_ball("tennis"), 512)
     lin = decode_srgb8(tennis.albedo)

@@ -142,20 +142,55 @@ def _bump(d: np.ndarray, tangent: np.ndarray, height, strength: float, eps: floa
     return n / np.linalg.norm(n, axis=-1, keepdims=True)
 
 
+NEAR_BLOCK = 8
+"""Texels a side of the blocks ``_nearest`` first tests as a whole."""
+
+
 def _nearest(d: np.ndarray, points: np.ndarray, within: float) -> tuple[np.ndarray, np.ndarray]:
     """For (..., 3) unit d and (k, 3) unit points: angle (...) to the nearest point and its index (...).
 
     Only points within ``within`` radians are looked for (the queries far from
     every point then stop early, which makes this several times faster); farther
-    texels get angle inf and index -1.
+    texels get angle inf and index -1. A texel grid (H, W, 3) is first tested a
+    block at a time (``_near_blocks``), and only the texels of blocks that can hold
+    a point within reach are looked up one by one: each texel's answer is the one
+    it would get alone, and a thin pattern (the tennis seam) costs a third as much.
     """
     from scipy.spatial import cKDTree
 
+    tree = cKDTree(points)
     bound = 2.0 * math.sin(min(within, math.pi) / 2.0)
-    chord, idx = cKDTree(points).query(d.reshape(-1, 3), k=1, distance_upper_bound=bound, workers=-1)
-    far = ~np.isfinite(chord)
-    angle = np.where(far, np.inf, 2.0 * np.arcsin(np.clip(np.where(far, 0.0, chord) / 2.0, 0.0, 1.0)))
-    return angle.reshape(d.shape[:-1]), np.where(far, -1, idx).reshape(d.shape[:-1])
+    flat = d.reshape(-1, 3)
+    angle = np.full(len(flat), np.inf)
+    idx = np.full(len(flat), -1, dtype=np.intp)
+    look = _near_blocks(d, tree, within)
+    look = np.arange(len(flat)) if look is None else np.flatnonzero(look.ravel())
+    chord, i = tree.query(flat[look], k=1, distance_upper_bound=bound, workers=-1)
+    near = np.isfinite(chord)
+    angle[look[near]] = 2.0 * np.arcsin(np.clip(chord[near] / 2.0, 0.0, 1.0))
+    idx[look[near]] = i[near]
+    return angle.reshape(d.shape[:-1]), idx.reshape(d.shape[:-1])
+
+
+def _near_blocks(d: np.ndarray, tree, within: float) -> np.ndarray | None:
+    """(H, W) bool: the texels of the NEAR_BLOCK-square blocks of grid ``d`` (H, W, 3) that may lie within
+    ``within`` radians of a point of ``tree``; None when ``d`` is no such grid. A texel is at most the
+    block's radius (the largest angle from its centre direction to its texels) from that centre, so a
+    block whose centre is farther than ``within`` plus the largest radius from every point holds no
+    texel within reach (the triangle inequality on the sphere)."""
+    b = NEAR_BLOCK
+    if d.ndim != 3 or d.shape[0] % b or d.shape[1] % b or d.shape[0] < 2 * b or d.shape[1] < 2 * b:
+        return None
+    H, W = d.shape[:2]
+    blocks = d.reshape(H // b, b, W // b, b, 3)
+    centre = blocks.sum(axis=(1, 3))
+    centre /= np.linalg.norm(centre, axis=-1, keepdims=True)
+    cos = np.einsum("ipjqk,ijk->ipjq", blocks, centre)
+    radius = float(np.arccos(np.clip(cos.min(), -1.0, 1.0)))
+    reach = min(within + radius + 1e-6, math.pi)
+    chord, _ = tree.query(centre.reshape(-1, 3), k=1, distance_upper_bound=2.0 * math.sin(reach / 2.0))
+    hit = np.isfinite(chord).reshape(H // b, W // b)
+    return np.repeat(np.repeat(hit, b, axis=0), b, axis=1)
 
 
 def fibonacci_sphere(n: int) -> np.ndarray:
