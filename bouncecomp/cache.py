@@ -282,24 +282,18 @@ def _stored_part(scene) -> dict:
             "notes": list(scene.notes[len(scene.photo.notes):])}  # the photo's own notes come with it
 
 
-def pack(scene, key: str) -> bytes:
-    """A Scene -> the bytes of its cache entry (header line + uncompressed npz)."""
-    arrays: dict = {}
-    meta = {"format": CACHE_FORMAT, "key": key, "scene": _encode(_stored_part(scene), arrays, {})}
-    buf = io.BytesIO()
-    # Uncompressed: float depth barely compresses, and zlib would cost more than the read saves.
-    np.savez(buf, meta=np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8), **arrays)
-    payload = buf.getvalue()
-    header = b"%s %d %s\n" % (_MAGIC, CACHE_FORMAT, hashlib.sha256(payload).hexdigest().encode())
-    return header + payload
+def _seal(magic: bytes, payload: bytes) -> bytes:
+    """An entry's bytes: the header line ``<magic> <format> <sha256 of payload>``, then the payload."""
+    return b"%s %d %s\n" % (magic, CACHE_FORMAT, hashlib.sha256(payload).hexdigest().encode()) + payload
 
 
-def unpack(data: bytes, key: str) -> dict:
-    """The bytes of an entry -> the stored part of its scene; CacheEntryError unless every check passes."""
+def _unseal(magic: bytes, data: bytes, key: str) -> tuple[dict, dict]:
+    """An entry's bytes -> (its arrays, its JSON meta); CacheEntryError unless header, checksum, payload
+    and key all check out."""
     line, sep, payload = data.partition(b"\n")
     parts = line.split(b" ")
-    if not sep or len(parts) != 3 or parts[0] != _MAGIC:
-        raise CacheEntryError("not a bouncecomp scene entry")
+    if not sep or len(parts) != 3 or parts[0] != magic:
+        raise CacheEntryError(f"not a {magic.decode()} entry")
     if parts[1] != str(CACHE_FORMAT).encode():
         raise CacheEntryError(f"cache format {parts[1].decode(errors='replace')}, not {CACHE_FORMAT}")
     if hashlib.sha256(payload).hexdigest().encode() != parts[2]:
@@ -312,6 +306,26 @@ def unpack(data: bytes, key: str) -> dict:
         raise CacheEntryError(f"unreadable payload ({exc})") from None
     if not isinstance(meta, dict) or meta.get("format") != CACHE_FORMAT or meta.get("key") != key:
         raise CacheEntryError("the entry is of another key")
+    return arrays, meta
+
+
+def _npz(meta: dict, arrays: dict) -> bytes:
+    buf = io.BytesIO()
+    # Uncompressed: float depth barely compresses, and zlib would cost more than the read saves.
+    np.savez(buf, meta=np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8), **arrays)
+    return buf.getvalue()
+
+
+def pack(scene, key: str) -> bytes:
+    """A Scene -> the bytes of its cache entry (header line + uncompressed npz)."""
+    arrays: dict = {}
+    meta = {"format": CACHE_FORMAT, "key": key, "scene": _encode(_stored_part(scene), arrays, {})}
+    return _seal(_MAGIC, _npz(meta, arrays))
+
+
+def unpack(data: bytes, key: str) -> dict:
+    """The bytes of an entry -> the stored part of its scene; CacheEntryError unless every check passes."""
+    arrays, meta = _unseal(_MAGIC, data, key)
     try:
         stored = _decode(meta["scene"], arrays, _types())
     except (KeyError, TypeError, ValueError) as exc:
@@ -381,7 +395,7 @@ def write_entry(folder: Path, key: str, data: bytes, limit: int) -> bool:
     return True
 
 
-def evict(folder: Path, limit: int, *, keep: str = "") -> list[str]:
+def evict(folder: Path, limit: int, *, keep: str = "", suffix: str = SUFFIX) -> list[str]:
     """Remove the least recently used entries of ``folder`` until the rest take at most ``limit`` bytes
     (never ``keep``, the entry just written); clear writers' temporary files left by killed processes.
     Returns the names removed. Another process evicting at the same time is harmless."""
@@ -400,7 +414,7 @@ def evict(folder: Path, limit: int, *, keep: str = "") -> list[str]:
         if e.name.startswith(TMP_PREFIX) and now - st.st_mtime > _STALE_TMP_S:
             with contextlib.suppress(OSError):
                 os.unlink(e.path)
-        elif e.name.endswith(SUFFIX) and e.is_file(follow_symlinks=False):
+        elif e.name.endswith(suffix) and e.is_file(follow_symlinks=False):
             entries.append((st.st_mtime_ns, e.name, st.st_size))
     total = sum(size for _, _, size in entries)
     removed = []
@@ -483,3 +497,64 @@ def cached_scene(photo, config=None, *, use_cache: bool = True, on_stage=None):
     return Scene(cfg, loaded, work, scale, stored["intrinsics"], Kw, stored["camera"], stored["depth_backend"],
                  stored["raw_depth"], stored["depth"], stored["geometry"], timings, notes, stored["encoding"],
                  cache="hit")
+
+
+# ---------------------------------------------------------------------------
+# Arrays made from a few settings and the code alone: a ball's texture maps
+# ---------------------------------------------------------------------------
+ARRAYS_SUFFIX = ".arrays"
+ARRAYS_LIMIT = 64 << 20
+"""At most this much of the cache folder (and never more than its bound) holds such arrays: about 20
+balls' maps at the default texture width."""
+_ARRAYS_MAGIC = b"bouncecomp-arrays"
+
+
+def arrays_dir() -> Path:
+    return cache_dir() / "arrays"
+
+
+def cached_arrays(kind: str, parts: dict, make) -> dict[str, np.ndarray]:
+    """``make()``, a dict of arrays that depends on nothing but ``parts`` (JSON-able) and bouncecomp's
+    code, kept in the cache folder so that the next process reads it instead of making it again (a
+    ball's texture maps: about half a second to draw, milliseconds to read).
+
+    Keyed and checked as a scene entry is (the code's SHA-256 is in the key; header, checksum and key
+    are checked on reading, and an entry that fails is made again and written over), written
+    atomically, and the least recently used go first beyond ``ARRAYS_LIMIT``. The scene cache's
+    switches hold: nothing is kept with ``$BOUNCECOMP_CACHE_SIZE`` 0 (or not a size); a folder that
+    cannot be written is passed over (the scene cache warns about it). ``--no-cache`` is about scenes
+    and leaves this alone: what is read is what ``make`` would give.
+    """
+    from .errors import InputError
+    from .workers import atomic_write
+
+    try:
+        limit = min(size_limit(), ARRAYS_LIMIT)
+    except InputError:
+        limit = 0
+    if limit == 0:
+        return make()
+    text = json.dumps({"kind": kind, "parts": parts, "format": CACHE_FORMAT, "code": _code(),
+                       "numpy": np.__version__}, sort_keys=True, separators=(",", ":"))
+    key = hashlib.sha256(text.encode()).hexdigest()
+    folder = arrays_dir()
+    path = folder / f"{key}{ARRAYS_SUFFIX}"
+    try:
+        arrays, _ = _unseal(_ARRAYS_MAGIC, path.read_bytes(), key)
+        with contextlib.suppress(OSError):
+            os.utime(path)
+        return arrays
+    except (FileNotFoundError, NotADirectoryError):
+        pass
+    except (OSError, CacheEntryError) as exc:
+        log.debug(f"{path}: cached {kind} ignored ({exc}); made again")
+    arrays = make()
+    data = _seal(_ARRAYS_MAGIC, _npz({"format": CACHE_FORMAT, "key": key, "kind": kind}, arrays))
+    if len(data) <= limit and str(folder) not in _unwritable:
+        try:
+            atomic_write(path, data)
+            evict(folder, limit, keep=path.name, suffix=ARRAYS_SUFFIX)
+        except OSError as exc:
+            _unwritable.add(str(folder))
+            log.debug(f"{folder}: cannot keep {kind} ({exc.strerror or exc})")
+    return arrays

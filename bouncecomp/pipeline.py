@@ -410,9 +410,12 @@ def render_frames(shot: Shot, *, on_stage: Optional[StageCallback] = None) -> It
     from .render.ball import render_frame
     from .render.lighting import estimate_rig
     from .render.motion import shutter_times, states_at
+    from .render.textures import ball_texture
 
     t0 = time.perf_counter()
     cfg, frames, geo, final = shot.config, shot.frames, shot.geometry, shot.trajectory
+    # The ball's maps, drawn now (render_frame reuses them); a shot that uses the cache keeps them there.
+    ball_texture(cfg.ball, keep=shot.scene_cache != "off")
     rs = cfg.render
     g = np.asarray(geo.gravity, dtype=np.float64)
     up = -g / np.linalg.norm(g) if np.linalg.norm(g) > 0 else None

@@ -429,3 +429,62 @@ def test_place_starts_from_the_cached_scene_and_honours_no_cache(photo, tmp_path
     again = session()
     assert again.scene.cache == "hit"
     _assert_same_scene(again.scene, off.scene)
+
+
+# ---------------------------------------------------------------------------
+# The ball's texture maps, kept for the next process
+# ---------------------------------------------------------------------------
+def _fresh_texture(monkeypatch, **kw):
+    """ball_texture as a new process calls it (nothing drawn yet in this one)."""
+    from bouncecomp.config import load_ball
+    from bouncecomp.render import textures
+
+    monkeypatch.setattr(textures, "_TEXTURES", {})
+    return textures.ball_texture(load_ball("tennis"), 256, **kw)
+
+
+def test_a_kept_ball_texture_is_read_by_the_next_process_unchanged(monkeypatch):
+    from bouncecomp.render import textures
+
+    drawn = _fresh_texture(monkeypatch, keep=True)
+    (entry,) = cache.arrays_dir().glob(f"*{cache.ARRAYS_SUFFIX}")
+
+    def no_drawing(*args):
+        raise AssertionError("drawn again")
+
+    monkeypatch.setattr(textures, "_draw", no_drawing)
+    read = _fresh_texture(monkeypatch, keep=True)
+    assert read.albedo.tobytes() == drawn.albedo.tobytes() and read.normal is None
+    assert not read.albedo.flags.writeable
+    with pytest.raises(AssertionError, match="drawn again"):
+        _fresh_texture(monkeypatch)  # keep=False never reads the folder
+    assert entry.is_file()
+
+
+@pytest.mark.parametrize("damage", ["truncated", "one byte flipped", "empty", "another key's entry"])
+def test_a_damaged_texture_entry_is_drawn_again_and_written_over(monkeypatch, damage):
+    from bouncecomp.config import load_ball
+    from bouncecomp.render import textures
+
+    drawn = _fresh_texture(monkeypatch, keep=True)
+    (entry,) = cache.arrays_dir().glob(f"*{cache.ARRAYS_SUFFIX}")
+    good = entry.read_bytes()
+    if damage == "another key's entry":  # a sound entry, of the same ball at another width
+        textures.ball_texture(load_ball("tennis"), 128, keep=True)
+        (other,) = set(cache.arrays_dir().glob(f"*{cache.ARRAYS_SUFFIX}")) - {entry}
+        bad = other.read_bytes()
+    else:
+        bad = {"truncated": good[: len(good) // 2], "empty": b"",
+               "one byte flipped": good[:-100] + bytes([good[-100] ^ 0xFF]) + good[-99:]}[damage]
+    entry.write_bytes(bad)
+    with pytest.raises(cache.CacheEntryError):
+        cache._unseal(cache._ARRAYS_MAGIC, bad, entry.name.removesuffix(cache.ARRAYS_SUFFIX))
+    again = _fresh_texture(monkeypatch, keep=True)
+    assert again.albedo.tobytes() == drawn.albedo.tobytes()
+    assert entry.read_bytes() == good  # written over with a sound entry
+
+
+def test_a_size_bound_of_0_keeps_no_texture(monkeypatch):
+    monkeypatch.setenv("BOUNCECOMP_CACHE_SIZE", "0")
+    _fresh_texture(monkeypatch, keep=True)
+    assert list(cache.cache_dir().rglob("*")) == []

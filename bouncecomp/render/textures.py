@@ -12,7 +12,8 @@ texture's wrap-around column. Each pattern returns a linear albedo and, where
 the ball has relief (golf dimples, basketball pebbles), a tangent-space normal
 map in the frame pyrender's shader builds (T = dP/du, B = N x T, N); see
 ``_normal_map``. Results are cached per (pattern, colours, size): a preset's
-textures are drawn once per process.
+textures are drawn once per process, and a shot that uses the cache keeps them
+in the cache folder for the next process (``ball_texture(keep=True)``).
 
 Sizes are in the ball's angular units (radians of arc on the unit sphere), so a
 pattern looks the same on every radius; preset colours are linear RGB.
@@ -408,22 +409,45 @@ _PATTERN_FUNCS = {"plain": _plain, "tennis": _tennis, "basketball": _basketball,
 assert set(_PATTERN_FUNCS) == set(PATTERNS), "every config.PATTERNS entry needs a texture"
 
 
-@functools.lru_cache(maxsize=16)
-def _texture(pattern: str, color: tuple, secondary: tuple, width: int) -> BallTexture:
+def _draw(pattern: str, color: tuple, secondary: tuple, width: int) -> dict:
+    """A pattern's maps as arrays: "albedo" and, for a ball with relief, "normal"."""
     d, tangent = texel_directions(width)
     stand_in = Ball(name="texture", radius=1.0, mass=1.0, restitution=0.5, color=color,
                     secondary_color=secondary, pattern=pattern)
     albedo, normals = _PATTERN_FUNCS[pattern](d, tangent, stand_in, 2.0 * math.pi / width)
-    srgb = encode_srgb8(np.clip(albedo, 0.0, 1.0))
-    nmap = None if normals is None else _normal_map(d, tangent, normals)
-    srgb.setflags(write=False)
-    if nmap is not None:
-        nmap.setflags(write=False)
-    return BallTexture(srgb, nmap)
+    maps = {"albedo": encode_srgb8(np.clip(albedo, 0.0, 1.0))}
+    if normals is not None:
+        maps["normal"] = _normal_map(d, tangent, normals)
+    return maps
 
 
-def ball_texture(ball: Ball, width: int = TEXTURE_WIDTH) -> BallTexture:
-    """The maps of ``ball``'s pattern in its colours; cached (read-only arrays)."""
+_TEXTURES: dict[tuple, BallTexture] = {}
+_TEXTURES_KEPT = 16
+
+
+def ball_texture(ball: Ball, width: int = TEXTURE_WIDTH, *, keep: bool = False) -> BallTexture:
+    """The maps of ``ball``'s pattern in its colours (read-only arrays), drawn once per process.
+
+    ``keep``: read them from, and keep them in, the cache folder (``cache.cached_arrays``), so the next
+    process does not draw them again (about 0.5 s at the default width; the maps are the same).
+    The render stage asks for that when the shot uses the scene cache.
+    """
     if ball.pattern not in _PATTERN_FUNCS:
         raise ValueError(f"unknown ball pattern {ball.pattern!r} (known: {', '.join(PATTERNS)})")
-    return _texture(ball.pattern, tuple(ball.color), tuple(ball.secondary_color), int(width))
+    key = (ball.pattern, tuple(ball.color), tuple(ball.secondary_color), int(width))
+    texture = _TEXTURES.get(key)
+    if texture is None:
+        if keep:
+            from ..cache import cached_arrays
+
+            maps = cached_arrays("ball texture", {"pattern": key[0], "color": list(key[1]),
+                                                  "secondary": list(key[2]), "width": key[3]}, lambda: _draw(*key))
+        else:
+            maps = _draw(*key)
+        for m in maps.values():
+            m.setflags(write=False)
+        texture = BallTexture(maps["albedo"], maps.get("normal"))
+        if len(_TEXTURES) >= _TEXTURES_KEPT:
+            _TEXTURES.pop(next(iter(_TEXTURES)))
+        _TEXTURES[key] = texture
+    return texture
