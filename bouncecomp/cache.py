@@ -473,9 +473,11 @@ def cached_scene(photo, config=None, *, use_cache: bool = True, on_stage=None):
         loaded = load_photo(photo)
         cfg = replace(cfg, photo=str(Path(loaded.path).resolve()))
         _check_throw_fits(cfg, loaded)
-        work, scale = working_copy(loaded.rgb, cfg.depth.max_side)
-        t_load = time.perf_counter() - t0
         Kw = stored["work_intrinsics"]
+        # The processed copy at the size the scene was estimated at (pipeline.processing_side's): its long
+        # side is that size exactly, so the same call remakes it.
+        work, scale = working_copy(loaded.rgb, max(Kw.width, Kw.height))
+        t_load = time.perf_counter() - t0
         if (Kw.width, Kw.height) != (work.shape[1], work.shape[0]):  # the checksum passed: cannot happen
             log.info(f"{folder / (key + SUFFIX)}: scene cache entry ignored (it is not of this photo's size); "
                      "estimating the scene again")

@@ -258,7 +258,8 @@ class DepthSettings:
     model: Optional[str] = None
     """Local folder or hub id of a transformers depth model (hf backend)."""
     max_side: int = 4096
-    """A photo whose long side exceeds this is processed downscaled to it."""
+    """A photo whose long side exceeds this is processed downscaled to it (an estimated depth, from the
+    learned, prior or hf backend, at most to 1920: pipeline.processing_side)."""
 
 
 @dataclass(frozen=True)

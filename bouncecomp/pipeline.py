@@ -221,6 +221,22 @@ def build_geometry(depth: DepthMap, Kw: Intrinsics, cfg: ShotConfig, camera: Cam
     return geo, _consistent(depth, geo)
 
 
+ESTIMATED_MAX_SIDE = 1920
+"""An estimated depth (``learned``, ``prior``, ``hf``) is processed at most this many pixels on the long side."""
+ESTIMATED_BACKENDS = ("learned", "prior", "hf")
+
+
+def processing_side(cfg: ShotConfig, backend: str) -> int:
+    """The long side (pixels) above which a photo is processed downscaled: ``depth.max_side`` (4096), and
+    for an estimated depth at most ESTIMATED_MAX_SIDE. The networks see 128 (``learned``) to about 518
+    (``hf``) pixels and the prior is a box, so a larger working copy holds no more of the room and only
+    costs time: on a 3840x2160 shot the geometry and the re-simulation took 3.4 s at full size and 0.8 s
+    at 1920 (README, "Speed"). A measured depth (``file``, ``embedded``) keeps its detail up to
+    ``max_side``: its edges are what hides the ball."""
+    side = int(cfg.depth.max_side)
+    return min(side, ESTIMATED_MAX_SIDE) if backend in ESTIMATED_BACKENDS else side
+
+
 def calibrate_photo(photo: str | Path | Photo, config: Optional[ShotConfig] = None
                     ) -> tuple[Photo, np.ndarray, CameraUsed]:
     """The calibration stage alone (``bouncecomp calibrate``): the photo, the processed copy the lines
@@ -229,7 +245,8 @@ def calibrate_photo(photo: str | Path | Photo, config: Optional[ShotConfig] = No
     if not isinstance(photo, Photo):
         photo = load_photo(photo)
     K = photo_intrinsics(photo.width, photo.height, photo.focal_35mm, cfg.camera)
-    work, _ = working_copy(photo.rgb, cfg.depth.max_side)
+    backend_name, _ = select_backend(cfg.depth, photo.path)
+    work, _ = working_copy(photo.rgb, processing_side(cfg, backend_name))
     if not cfg.camera.calibrate:
         raise InputError("calibrate with --no-calibrate reads nothing from the photo")
     return photo, work, resolve_camera(work, K, cfg)
@@ -311,7 +328,9 @@ def estimate_scene(photo: str | Path | Photo, config: Optional[ShotConfig] = Non
     _check_throw_fits(cfg, photo)
     notes += list(photo.notes)
     K = photo_intrinsics(photo.width, photo.height, photo.focal_35mm, cfg.camera)
-    work, scale = working_copy(photo.rgb, cfg.depth.max_side)
+    backend_notes: list[str] = []
+    backend_name, backend = select_backend(cfg.depth, photo.path, backend_notes)  # auto: the photo's own map first
+    work, scale = working_copy(photo.rgb, processing_side(cfg, backend_name))
     if scale != 1.0:
         notes.append(f"photo {photo.width}x{photo.height} is processed at {work.shape[1]}x{work.shape[0]}; "
                      "the output keeps the full resolution")
@@ -325,7 +344,7 @@ def estimate_scene(photo: str | Path | Photo, config: Optional[ShotConfig] = Non
     done("calibrate", t0)
 
     t0 = time.perf_counter()
-    backend_name, backend = select_backend(cfg.depth, photo.path, notes)  # auto: the photo's own depth map first
+    notes += backend_notes
     encoding = None
     if hasattr(backend, "estimate_with_encoding"):  # the learned network: keep what re-simulation reads
         depth, encoding = backend.estimate_with_encoding(work, Kw, camera.settings)

@@ -488,3 +488,18 @@ def test_a_size_bound_of_0_keeps_no_texture(monkeypatch):
     monkeypatch.setenv("BOUNCECOMP_CACHE_SIZE", "0")
     _fresh_texture(monkeypatch, keep=True)
     assert list(cache.cache_dir().rglob("*")) == []
+
+
+def test_a_hit_remakes_the_processed_copy_of_a_large_photo_at_the_size_it_was_estimated(tmp_path, folder):
+    """An estimated depth is processed at most 1920 px wide (pipeline.processing_side): the hit's copy of
+    the photo is that size again, the pixels of the miss's."""
+    import cv2
+
+    rgb = cv2.resize(cv2.imread(str(room_photo(tmp_path / "small.png"))), (2400, 1350), interpolation=cv2.INTER_LINEAR)
+    photo = tmp_path / "large.png"
+    cv2.imwrite(str(photo), rgb)
+    miss = cache.cached_scene(photo, PRIOR)
+    hit = cache.cached_scene(photo, PRIOR)
+    assert (miss.cache, hit.cache) == ("stored", "hit")
+    assert miss.work.shape == (1080, 1920, 3) and miss.scale == 0.8
+    _assert_same_scene(hit, miss)

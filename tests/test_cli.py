@@ -249,19 +249,24 @@ def test_exif_focal_length_sets_the_intrinsics_in_every_output(tmp_path):
     assert 'source = "exif"' in (out / "phone" / "shot.toml").read_text()
 
 
-def test_a_photo_above_4096_px_is_processed_downscaled_and_output_at_full_size(tmp_path):
+@pytest.mark.parametrize("backend, side", [("file", 4096), ("prior", 1920), ("auto", 1920)])
+def test_a_large_photo_is_processed_downscaled_and_output_at_full_size(tmp_path, backend, side):
+    """Above depth.max_side (4096) a photo is processed downscaled; an estimated depth (the default
+    learned network, the prior) already above 1920, a measured one (a depth file) not."""
     rng = np.random.default_rng(1)
     img = rng.integers(0, 255, (240, 4400, 3), dtype=np.uint8)
     path = tmp_path / "pano.png"
     Image.fromarray(img).save(path)
+    np.save(tmp_path / "pano_depth.npy", np.full((240, 4400), 3.0, np.float32))
     from bouncecomp import ShotConfig, compose
-    from bouncecomp.config import ExportSettings, PhysicsSettings
+    from bouncecomp.config import DepthSettings, ExportSettings, PhysicsSettings
 
-    shot = compose(path, ShotConfig(physics=PhysicsSettings(duration=0.3), export=ExportSettings(fps=10)))
-    assert shot.depth.z.shape[1] == 4096
+    depth = DepthSettings(backend=backend, path=str(tmp_path / "pano_depth.npy") if backend == "file" else None)
+    shot = compose(path, ShotConfig(depth=depth, physics=PhysicsSettings(duration=0.3), export=ExportSettings(fps=10)))
+    assert shot.depth.z.shape[1] == side
     assert shot.comp_frame(0).shape == (240, 4400, 3)
-    assert any("processed at 4096x" in n for n in shot.notes)
-    assert shot.intrinsics.width == 4400 and shot.depth_intrinsics.width == 4096
+    assert any(f"processed at {side}x" in n for n in shot.notes)
+    assert shot.intrinsics.width == 4400 and shot.depth_intrinsics.width == side
 
 
 def test_doctor_reports_a_working_platform():
