@@ -391,7 +391,7 @@ def throw_into(scene: Scene, config: ShotConfig, *, world: Optional[World] = Non
     t0 = time.perf_counter()
     final, resim_info = simulated, {"mode": "off"}
     if cfg.resim != "off":
-        from .resim.resimulate import resimulate  # torch and the networks only when asked for
+        from .resim.resimulate import resimulate  # the networks only when asked for
 
         final, geo, depth, resim_info = resimulate(cfg, scene.work, Kw, depth, geo, launch, simulated,
                                                    raw=scene.raw_depth, upright=scene.camera.upright,
