@@ -434,7 +434,12 @@ def render_frames(shot: Shot, *, on_stage: Optional[StageCallback] = None) -> It
     t0 = time.perf_counter()
     cfg, frames, geo, final = shot.config, shot.frames, shot.geometry, shot.trajectory
     # The ball's maps, drawn now (render_frame reuses them); a shot that uses the cache keeps them there.
-    ball_texture(cfg.ball, keep=shot.scene_cache != "off")
+    if shot.scene_cache != "off":
+        from .cache import cached_arrays
+
+        ball_texture(cfg.ball, store=cached_arrays)
+    else:
+        ball_texture(cfg.ball)
     rs = cfg.render
     g = np.asarray(geo.gravity, dtype=np.float64)
     up = -g / np.linalg.norm(g) if np.linalg.norm(g) > 0 else None

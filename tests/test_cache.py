@@ -379,6 +379,7 @@ def test_a_second_throw_from_the_cache_is_byte_identical_through_the_cli(photo, 
     # The shipped defaults: the learned depth (its encoding is cached too) and --resim full.
     first, first_files = _shot(photo, tmp_path / "a")
     assert first["scene_cache"] == "stored" and len(_entries(folder)) == 1
+    assert len(list(cache.arrays_dir().glob(f"*{cache.ARRAYS_SUFFIX}"))) == 1  # the tennis ball's maps
     second, second_files = _shot(photo, tmp_path / "b", "--speed", "1.2")
     assert second["scene_cache"] == "hit" and set(second["timings_s"]) >= {"load", "cache", "physics", "render"}
     assert not {"calibrate", "depth", "geometry"} & set(second["timings_s"])
@@ -434,13 +435,13 @@ def test_place_starts_from_the_cached_scene_and_honours_no_cache(photo, tmp_path
 # ---------------------------------------------------------------------------
 # The ball's texture maps, kept for the next process
 # ---------------------------------------------------------------------------
-def _fresh_texture(monkeypatch, **kw):
-    """ball_texture as a new process calls it (nothing drawn yet in this one)."""
+def _fresh_texture(monkeypatch, keep=False):
+    """ball_texture as a new process calls it (nothing drawn yet in this one), kept in the cache or not."""
     from bouncecomp.config import load_ball
     from bouncecomp.render import textures
 
     monkeypatch.setattr(textures, "_TEXTURES", {})
-    return textures.ball_texture(load_ball("tennis"), 256, **kw)
+    return textures.ball_texture(load_ball("tennis"), 256, store=cache.cached_arrays if keep else None)
 
 
 def test_a_kept_ball_texture_is_read_by_the_next_process_unchanged(monkeypatch):
@@ -457,7 +458,7 @@ def test_a_kept_ball_texture_is_read_by_the_next_process_unchanged(monkeypatch):
     assert read.albedo.tobytes() == drawn.albedo.tobytes() and read.normal is None
     assert not read.albedo.flags.writeable
     with pytest.raises(AssertionError, match="drawn again"):
-        _fresh_texture(monkeypatch)  # keep=False never reads the folder
+        _fresh_texture(monkeypatch)  # without a store, the folder is never read
     assert entry.is_file()
 
 
@@ -470,7 +471,7 @@ def test_a_damaged_texture_entry_is_drawn_again_and_written_over(monkeypatch, da
     (entry,) = cache.arrays_dir().glob(f"*{cache.ARRAYS_SUFFIX}")
     good = entry.read_bytes()
     if damage == "another key's entry":  # a sound entry, of the same ball at another width
-        textures.ball_texture(load_ball("tennis"), 128, keep=True)
+        textures.ball_texture(load_ball("tennis"), 128, store=cache.cached_arrays)
         (other,) = set(cache.arrays_dir().glob(f"*{cache.ARRAYS_SUFFIX}")) - {entry}
         bad = other.read_bytes()
     else:

@@ -13,7 +13,7 @@ the ball has relief (golf dimples, basketball pebbles), a tangent-space normal
 map in the frame pyrender's shader builds (T = dP/du, B = N x T, N); see
 ``_normal_map``. Results are cached per (pattern, colours, size): a preset's
 textures are drawn once per process, and a shot that uses the cache keeps them
-in the cache folder for the next process (``ball_texture(keep=True)``).
+in the cache folder for the next process (``ball_texture(store=...)``).
 
 Sizes are in the ball's angular units (radians of arc on the unit sphere), so a
 pattern looks the same on every radius; preset colours are linear RGB.
@@ -425,25 +425,21 @@ _TEXTURES: dict[tuple, BallTexture] = {}
 _TEXTURES_KEPT = 16
 
 
-def ball_texture(ball: Ball, width: int = TEXTURE_WIDTH, *, keep: bool = False) -> BallTexture:
+def ball_texture(ball: Ball, width: int = TEXTURE_WIDTH, *, store=None) -> BallTexture:
     """The maps of ``ball``'s pattern in its colours (read-only arrays), drawn once per process.
 
-    ``keep``: read them from, and keep them in, the cache folder (``cache.cached_arrays``), so the next
-    process does not draw them again (about 0.5 s at the default width; the maps are the same).
-    The render stage asks for that when the shot uses the scene cache.
+    ``store``: where the drawn maps are kept between processes, a callable ``(kind, parts, draw) ->
+    maps`` (``cache.cached_arrays``, which the render stage passes when the shot uses the cache), so
+    the next process does not draw them again: about 0.5 s at the default width, and the maps are
+    the same. None: drawn here.
     """
     if ball.pattern not in _PATTERN_FUNCS:
         raise ValueError(f"unknown ball pattern {ball.pattern!r} (known: {', '.join(PATTERNS)})")
     key = (ball.pattern, tuple(ball.color), tuple(ball.secondary_color), int(width))
     texture = _TEXTURES.get(key)
     if texture is None:
-        if keep:
-            from ..cache import cached_arrays
-
-            maps = cached_arrays("ball texture", {"pattern": key[0], "color": list(key[1]),
-                                                  "secondary": list(key[2]), "width": key[3]}, lambda: _draw(*key))
-        else:
-            maps = _draw(*key)
+        parts = {"pattern": key[0], "color": list(key[1]), "secondary": list(key[2]), "width": key[3]}
+        maps = store("ball texture", parts, lambda: _draw(*key)) if store is not None else _draw(*key)
         for m in maps.values():
             m.setflags(write=False)
         texture = BallTexture(maps["albedo"], maps.get("normal"))
