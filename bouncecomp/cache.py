@@ -522,10 +522,10 @@ def cached_arrays(kind: str, parts: dict, make) -> dict[str, np.ndarray]:
 
     Keyed and checked as a scene entry is (the code's SHA-256 is in the key; header, checksum and key
     are checked on reading, and an entry that fails is made again and written over), written
-    atomically, and the least recently used go first beyond ``ARRAYS_LIMIT``. The scene cache's
-    switches hold: nothing is kept with ``$BOUNCECOMP_CACHE_SIZE`` 0 (or not a size); a folder that
-    cannot be written is passed over (the scene cache warns about it). ``--no-cache`` is about scenes
-    and leaves this alone: what is read is what ``make`` would give.
+    atomically, and the least recently used go first beyond ``ARRAYS_LIMIT``. Nothing is kept with
+    ``$BOUNCECOMP_CACHE_SIZE`` 0 (or not a size); a folder that cannot be written is passed over (the
+    scene cache warns about it). The caller decides whether to ask: the render stage does when the
+    shot uses the scene cache, so ``--no-cache`` keeps nothing here either.
     """
     from .errors import InputError
     from .workers import atomic_write

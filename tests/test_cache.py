@@ -375,8 +375,11 @@ def _shot(photo, out, *extra):
     return json.loads(r.stdout), _files(out / "room")
 
 
-def test_a_second_throw_from_the_cache_is_byte_identical_through_the_cli(photo, tmp_path, folder):
+def test_a_second_throw_from_the_cache_is_byte_identical_through_the_cli(photo, tmp_path, folder, monkeypatch):
     # The shipped defaults: the learned depth (its encoding is cached too) and --resim full.
+    from bouncecomp.render import textures
+
+    monkeypatch.setattr(textures, "_TEXTURES", {})  # as in a new process: the ball's maps not drawn yet
     first, first_files = _shot(photo, tmp_path / "a")
     assert first["scene_cache"] == "stored" and len(_entries(folder)) == 1
     assert len(list(cache.arrays_dir().glob(f"*{cache.ARRAYS_SUFFIX}"))) == 1  # the tennis ball's maps

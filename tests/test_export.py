@@ -239,6 +239,37 @@ def test_preview_gif_of_a_big_fast_shot_is_downscaled_and_decimated(tmp_path):
     assert _count_frames("-i", str(tmp_path / "p.gif")) == 3
 
 
+def test_the_preview_gif_is_the_bytes_of_a_palette_made_in_a_run_of_its_own(tmp_path):
+    """PreviewGif makes its palette and maps the frames onto it in one ffmpeg run; it must give the
+    file that two runs (palette first, then paletteuse) give."""
+    import subprocess
+
+    import cv2
+    from imageio_ffmpeg import get_ffmpeg_exe
+
+    from bouncecomp.export import PreviewGif
+
+    plate = np.tile(np.linspace(20, 230, 160, dtype=np.uint8)[None, :, None], (90, 1, 3))
+    frames = []
+    for k in range(6):
+        f = plate.copy()
+        cv2.circle(f, (20 + 20 * k, 30 + 6 * k), 9, (200, 230, 40), -1)
+        frames.append(f)
+    gif = PreviewGif(tmp_path / "one.gif", 160, 90, 10.0)
+    for i, f in enumerate(frames):
+        gif.send(i, f)
+    gif.close()
+    (tmp_path / "raw.rgb").write_bytes(b"".join(f.tobytes() for f in frames))
+    src = ["-f", "rawvideo", "-pix_fmt", "rgb24", "-s", "160x90", "-framerate", "10", "-i", str(tmp_path / "raw.rgb")]
+    ff = [get_ffmpeg_exe(), "-hide_banner", "-nostdin", "-loglevel", "error", "-y"]
+    subprocess.run([*ff, *src, "-vf", "palettegen=stats_mode=full", "-update", "1", "-frames:v", "1",
+                    str(tmp_path / "palette.png")], check=True)
+    subprocess.run([*ff, *src, "-i", str(tmp_path / "palette.png"), "-lavfi",
+                    "[0:v][1:v]paletteuse=dither=sierra2_4a:diff_mode=rectangle", "-loop", "0",
+                    str(tmp_path / "two.gif")], check=True)
+    assert (tmp_path / "one.gif").read_bytes() == (tmp_path / "two.gif").read_bytes()
+
+
 def test_odd_sized_frames_encode(tmp_path):
     """A 161x121 photo: H.264 4:2:0 needs even sizes (padded by a pixel), ProRes 4444 takes it as is."""
     w, h = 161, 121

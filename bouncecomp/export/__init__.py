@@ -311,7 +311,7 @@ def prores_writer(path: Path, width: int, height: int, fps: float, *, alpha: boo
 
 
 class PreviewGif:
-    """A small looping GIF of the composite, made in two ffmpeg passes (palette, then dithering).
+    """A small looping GIF of the composite: one ffmpeg run makes a palette of all frames, then dithers them.
 
     Frames are downscaled as they come and appended to a raw file beside the
     output, not kept in memory; ``close`` turns that file into the GIF with one
@@ -340,18 +340,17 @@ class PreviewGif:
 
     def close(self) -> None:
         self._raw.close()
-        palette = self.path.with_name(f".{self.path.name}.palette.png")
         src = [*_raw_input("rgb24", *self.size, self.fps)[:-1], str(self._raw_path)]
         try:
             if self._count:
-                self._run([*src, "-vf", "palettegen=stats_mode=full", "-update", "1", "-frames:v", "1"], palette)
+                # One ffmpeg run: the palette of all frames, then the frames mapped onto it (the same
+                # bytes as making the palette in a run of its own first, one start and one read less).
                 # diff_mode=rectangle re-encodes only the changed box of each frame: the plate
                 # is static, so the file stays small and the background does not shimmer.
-                self._run([*src, "-i", str(palette), "-lavfi",
-                           "[0:v][1:v]paletteuse=dither=sierra2_4a:diff_mode=rectangle", "-loop", "0"], self.path)
+                self._run([*src, "-lavfi", "[0:v]split[a][b];[a]palettegen=stats_mode=full[p];"
+                           "[b][p]paletteuse=dither=sierra2_4a:diff_mode=rectangle", "-loop", "0"], self.path)
         finally:
             self._raw_path.unlink(missing_ok=True)
-            palette.unlink(missing_ok=True)
 
     def abort(self) -> None:
         self._raw.close()
