@@ -12,9 +12,12 @@ Three sets, each with its true depth and its true focal length given (as EXIF wo
 Per set and method: floors found, floor-normal error against the true up (median, 90th percentile,
 degrees; gravity's direction where no floor was found), camera-height error (median, metres), depth
 AbsRel and delta1 unscaled and median-scaled, and the median L2 3D (x1e-4 m^2, 30 states at 20 Hz;
-with a 95% bootstrap interval over views) of six fixed throws (from 30, 50 and 70% of the width, 40%
-down, at 0.6 and 2.5 m/s) simulated on the estimated scene against the same launch on the true depth,
-and the share of those throws put closer to the truth than the box prior puts them.
+with a 95% bootstrap interval over views) of fixed throws simulated on the estimated scene against the
+same launch on the true depth, and the share of those throws put closer to the truth than the box prior
+puts them. Six throws a view (from 30, 50 and 70% of the width, 40% down, at 0.6 and 2.5 m/s) on
+ProcRooms and the box rooms; 30 on each NYU frame (from 20, 35, 50, 65 and 80% of the width, 35 and
+50% down, at 0.6, 1.5 and 2.5 m/s), since three frames of six throws gave medians that a change of
+1e-6 in the depth moved by a third.
 
 Methods: ``learned, before`` is the shot without the photo's lines (--no-calibrate, the behaviour
 before the lines); ``learned`` the default now (the lines, scale blend); ``learned, network
@@ -45,9 +48,15 @@ sys.path.insert(0, str(REPO))
 
 SPEEDS = (0.6, 2.5)
 START_COLUMNS = (0.3, 0.5, 0.7)
-"""Throws start at these fractions of the width, 40% down (0.5 is a shot's default start), each at each
-of SPEEDS: six throws a view. With one start (two throws a view, as before) the three NYU frames gave
-six throws, and one throw could decide a row."""
+SIX_THROWS = [(column, 0.4, speed) for column, speed in itertools.product(START_COLUMNS, SPEEDS)]
+"""(column, row, speed): throws start at these fractions of the width, 40% down (0.5 is a shot's default
+start), each at each of SPEEDS: six throws a view, for ProcRooms and the box rooms."""
+NYU_THROWS = [(column, row, speed) for row in (0.35, 0.5) for column in (0.2, 0.35, 0.5, 0.65, 0.8)
+              for speed in (0.6, 1.5, 2.5)]
+"""30 throws on each of the three NYU frames. A throw's L2 on an estimated scene is chaotic: scaling the
+estimated depth by 1 + 1e-6 moves single throws by up to a factor of two (a bounce off a wall or a piece
+of furniture takes another triangle's normal), so with six throws a frame the median of 18 moved by a
+third between two machines, or between two depth implementations equal to 1e-6."""
 METHODS = {
     "learned, before": dict(backend="learned", calibrate=False, resim="off"),
     "learned": dict(backend="learned", resim="off"),
@@ -100,7 +109,7 @@ def box_views(n, seed):
         yield f"box{seed + i}", v.rgb, v.depth, v.intrinsics, v.down, v.camera_height
 
 
-def run_view(tmp: Path, methods: list[str], name, rgb, gt, K, down, height) -> dict:
+def run_view(tmp: Path, methods: list[str], throws: list[tuple], name, rgb, gt, K, down, height) -> dict:
     import cv2
 
     from bouncecomp.config import CameraSettings, DepthSettings, GeometrySettings, ShotConfig, Throw
@@ -109,6 +118,7 @@ def run_view(tmp: Path, methods: list[str], name, rgb, gt, K, down, height) -> d
     from bouncecomp.evaluate.metrics import depth_metrics
     from bouncecomp.pipeline import compose
 
+    tmp = Path(tempfile.mkdtemp(dir=tmp))  # a view's jobs may run at once
     photo, depth_file = tmp / f"{name}.png", tmp / f"{name}.npy"
     cv2.imwrite(str(photo), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
     np.save(depth_file, gt)
@@ -116,8 +126,8 @@ def run_view(tmp: Path, methods: list[str], name, rgb, gt, K, down, height) -> d
     base = replace(base, export=replace(base.export, fps=20.0))  # the networks' 20 Hz states
     refs = []
     H, W = gt.shape
-    for column, speed in itertools.product(START_COLUMNS, SPEEDS):
-        start = None if column == 0.5 else (column * W, 0.4 * H)
+    for column, row, speed in throws:
+        start = None if (column, row) == (0.5, 0.4) else (column * W, row * H)
         ref_cfg = replace(base, camera=replace(base.camera, calibrate=False), resim="off",
                           depth=DepthSettings(backend="file", path=str(depth_file)),
                           throw=Throw(speed=speed, start_uv=start))
@@ -154,6 +164,25 @@ def run_view(tmp: Path, methods: list[str], name, rgb, gt, K, down, height) -> d
                 row.update(absrel=mm["absrel"], delta1=mm["delta1"], absrel_s=ms["absrel"], delta1_s=ms["delta1"])
         out[method] = row
     return out
+
+
+def merged(rows: list[dict]) -> list[dict]:
+    """Rows of the same view (its throws run in several jobs) as one row: the throws' L2 in job order."""
+    out: dict[str, dict] = {}
+    for row in rows:
+        if row["name"] not in out:
+            out[row["name"]] = {k: (dict(v, l2_3d=list(v["l2_3d"])) if isinstance(v, dict) else v)
+                                for k, v in row.items()}
+            continue
+        for method, r in row.items():
+            if isinstance(r, dict):
+                into = out[row["name"]][method]
+                into["l2_3d"] += r["l2_3d"]
+                if r.get("errors"):
+                    into["errors"] = into.get("errors", []) + r["errors"]
+                for k, v in r.items():  # the scene's figures, where the first job's throws all failed
+                    into.setdefault(k, v)
+    return list(out.values())
 
 
 def summarise(rows: list[dict]) -> dict:
@@ -228,15 +257,18 @@ def main() -> None:
     if args.methods:
         for m in set(METHODS) - set(args.methods.split(";")):
             del METHODS[m]
-    sets = {"NYU (real)": ("nyu", lambda: nyu_views(args.nyu)),
-            "ProcRooms product test views": ("procrooms", lambda: procrooms_views(args.procrooms, args.seed)),
-            "box rooms (other renderer)": ("boxes", lambda: box_views(args.boxes, 5000 + args.seed))}
-    sets = {name: views for name, (key, views) in sets.items() if key in args.sets.split(",")}
+    # (views, throws, jobs a view): NYU's 30 throws a frame run as three jobs of 10 each.
+    sets = {"NYU (real)": ("nyu", lambda: nyu_views(args.nyu), NYU_THROWS, 3),
+            "ProcRooms product test views": ("procrooms", lambda: procrooms_views(args.procrooms, args.seed),
+                                             SIX_THROWS, 1),
+            "box rooms (other renderer)": ("boxes", lambda: box_views(args.boxes, 5000 + args.seed), SIX_THROWS, 1)}
+    sets = {name: rest for name, (key, *rest) in sets.items() if key in args.sets.split(",")}
     result = {}
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory() as tmp:
-        for name, views in sets.items():
-            jobs = [(Path(tmp), list(METHODS), *v) for v in views()]
+        for name, (views, throws, parts) in sets.items():
+            n = math.ceil(len(throws) / parts)
+            jobs = [(Path(tmp), list(METHODS), throws[j:j + n], *v) for v in views() for j in range(0, len(throws), n)]
             rows = []
             # Views run in worker processes, a fresh pool for every two views a worker: pybullet keeps
             # every mesh it was given (bouncecomp.workers says so), about 1 GB over a view's shots.
@@ -246,6 +278,7 @@ def main() -> None:
                 with ProcessPoolExecutor(args.workers, mp_context=multiprocessing.get_context("spawn"),
                                          initializer=logging.disable, initargs=(logging.WARNING,)) as pool:
                     rows += list(pool.map(run_view, *zip(*jobs[k:k + step])))
+            rows = merged(rows)
             result[name] = {"rows": rows, "summary": summarise(rows)}
             print(markdown(name, result[name]["summary"]), flush=True)
     print(f"({time.perf_counter() - t0:.0f} s)")
