@@ -21,7 +21,7 @@ from ..config import CameraSettings, ShotConfig
 from ..depth.base import DepthMap
 from ..errors import BackendUnavailable, ShotError
 from ..geometry import SceneGeometry, Upright, scene_geometry
-from ..physics import Launch, simulate
+from ..physics import Launch, World, simulate
 from ..trajectory import Trajectory
 from . import infer
 from .clip import HZ, T, ResimConfig, rescale_depth, rescale_depth_by_scale
@@ -305,6 +305,23 @@ def resimulate(cfg: ShotConfig, rgb: np.ndarray, Kw: Intrinsics, depth: DepthMap
     Returns the final trajectory (physics rate past 1.5 s), the geometry and depth
     it lives in (the corrected ones, when H ran) and a record of what changed.
     """
+    # The physics of H's rescaled scene is built once: the simulation in it and the continuation
+    # after G's correction share one World (the same trajectory, bit for bit, as a fresh one).
+    worlds: dict[int, World] = {}
+
+    def world_of(g: SceneGeometry) -> World:
+        if id(g) not in worlds:
+            worlds[id(g)] = World(g, cfg.physics)
+        return worlds[id(g)]
+
+    try:
+        return _resimulate(cfg, rgb, Kw, depth, geo, launch, simulated, raw, upright, camera, encoding, world_of)
+    finally:
+        for w in worlds.values():
+            w.close()
+
+
+def _resimulate(cfg, rgb, Kw, depth, geo, launch, simulated, raw, upright, camera, encoding, world_of):
     from ..depth.learned import LearnedDepth, weights_available, weights_path
 
     info: dict = {"mode": cfg.resim}
@@ -345,7 +362,8 @@ def resimulate(cfg: ShotConfig, rgb: np.ndarray, Kw: Intrinsics, depth: DepthMap
                                    camera_height=cfg.camera.height_or_default)
             if geo_c.depth_z is not None:
                 z1 = geo_c.depth_z
-            sim_c, placed = simulate(geo_c, cfg.ball, cfg.surface, launch, cfg.physics)
+            sim_c, placed = simulate(geo_c, cfg.ball, cfg.surface, launch, cfg.physics,
+                                     world=world_of(geo_c))
             if not np.array_equal(placed.position, launch.position):
                 # The rescaled scene encloses the start (or hides it from the camera): the user threw
                 # from there, in free space the photo shows, so it is H's range that is wrong here.
@@ -401,7 +419,8 @@ def resimulate(cfg: ShotConfig, rgb: np.ndarray, Kw: Intrinsics, depth: DepthMap
     if cfg.physics.duration > corrected.t[-1] + 1e-9:
         rest = replace(cfg.physics, duration=cfg.physics.duration - float(corrected.t[-1]))
         try:
-            tail, _ = simulate(geo1, cfg.ball, cfg.surface, continue_launch(corrected, launch.spin), rest)
+            tail, _ = simulate(geo1, cfg.ball, cfg.surface, continue_launch(corrected, launch.spin), rest,
+                               world=world_of(geo1))
         except ShotError as exc:
             if "fallback" not in info:
                 raise
