@@ -13,8 +13,9 @@ Per set and method: floors found, floor-normal error against the true up (median
 degrees; gravity's direction where no floor was found), camera-height error (median, metres), depth
 AbsRel and delta1 unscaled and median-scaled, and the median L2 3D (x1e-4 m^2, 30 states at 20 Hz;
 with a 95% bootstrap interval over views) of fixed throws simulated on the estimated scene against the
-same launch on the true depth, and the share of those throws put closer to the truth than the box prior
-puts them. Six throws a view (from 30, 50 and 70% of the width, 40% down, at 0.6 and 2.5 m/s) on
+same launch on the true depth, the first landing error (metres between the first bounces on the two
+scenes; median and 90th percentile, of the throws that bounce in both), and the share of those throws
+put closer to the truth than the box prior puts them. Six throws a view (from 30, 50 and 70% of the width, 40% down, at 0.6 and 2.5 m/s) on
 ProcRooms and the box rooms; 30 on each NYU frame (from 20, 35, 50, 65 and 80% of the width, 35 and
 50% down, at 0.6, 1.5 and 2.5 m/s), since three frames of six throws gave medians that a change of
 1e-6 in the depth moved by a third.
@@ -24,7 +25,8 @@ before the lines); ``learned`` the default now (the lines, scale blend); ``learn
 scale`` and ``learned, camera-height`` the other scale rules (1.5 m), each with --resim off;
 ``learned, full`` the default with the full re-simulation (and with the network's scale), and its two
 halves, ``depth`` (H's rescale only) and ``traj`` (G on the plain simulation only); ``prior``
-the box layout (with the lines' pitch and roll).
+the box layout (with the lines' pitch and roll); ``true depth, lines`` and ``true depth as an
+estimate`` are controls (below METHODS).
 """
 from __future__ import annotations
 
@@ -67,7 +69,27 @@ METHODS = {
     "learned, depth (H only)": dict(backend="learned", resim="depth"),
     "learned, traj (G only)": dict(backend="learned", resim="traj"),
     "prior": dict(backend="prior", resim="off"),
+    "true depth, lines": dict(backend="file", resim="off", true=True),
+    "true depth as an estimate": dict(backend="true-as-estimate", resim="off", scale="network", true=True),
 }
+"""The last two rows are controls, not methods: the true depth itself, once with the floor search the
+lines guide (the reference searches around the camera's axis, so its floor differs by a degree or so) and
+once handed to the scene stage as if a network had estimated it (the upright floor, the remap and the
+standing-on-the-floor correction all run; the network's scale, which is the true one here). The first
+says how far the throws move when only the floor's fit changes: the noise floor of the L2 column."""
+
+
+def _true_as_estimate(settings):
+    """A depth backend for the second control: the file backend's depth, marked as not measured."""
+    from bouncecomp.depth.file import make_file_backend
+
+    file = make_file_backend(settings)
+
+    class TrueAsEstimate:
+        def estimate(self, rgb, K, camera):
+            return replace(file.estimate(rgb, K, camera), measured=False)
+
+    return TrueAsEstimate()
 
 
 def angle(a, b) -> float:
@@ -122,6 +144,9 @@ def run_view(tmp: Path, methods: list[str], throws: list[tuple], name, rgb, gt, 
     photo, depth_file = tmp / f"{name}.png", tmp / f"{name}.npy"
     cv2.imwrite(str(photo), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
     np.save(depth_file, gt)
+    from bouncecomp.depth.base import register
+
+    register("true-as-estimate")(_true_as_estimate)
     base = ShotConfig(camera=CameraSettings(focal_px=K.fx))
     base = replace(base, export=replace(base.export, fps=20.0))  # the networks' 20 Hz states
     refs = []
@@ -138,15 +163,16 @@ def run_view(tmp: Path, methods: list[str], throws: list[tuple], name, rgb, gt, 
         v = ref.launch.velocity
         throw = Throw(start_point=tuple(ref.launch.position), direction=tuple(v / max(np.linalg.norm(v), 1e-9)),
                       speed=float(np.linalg.norm(v)))
-        refs.append((throw, ref.frames.position[:30]))
+        refs.append((throw, ref.frames.position[:30], ref.geometry.gravity))
     out = {"name": name}
     for method in methods:
         m = METHODS[method]
         cam = replace(base.camera, calibrate=m.get("calibrate", True))
         geo_s = GeometrySettings(**({"scale": m["scale"]} if "scale" in m else {}))
-        row = {"l2_3d": []}
-        for throw, gt_x in refs:
-            cfg = replace(base, camera=cam, geometry=geo_s, depth=DepthSettings(backend=m["backend"]),
+        row = {"l2_3d": [], "landing": []}
+        for throw, gt_x, gt_g in refs:
+            depth = DepthSettings(backend=m["backend"], path=str(depth_file) if m.get("true") else None)
+            cfg = replace(base, camera=cam, geometry=geo_s, depth=depth,
                           throw=throw, resim=m["resim"])
             try:
                 shot = compose(photo, cfg, render=False)
@@ -154,6 +180,7 @@ def run_view(tmp: Path, methods: list[str], throws: list[tuple], name, rgb, gt, 
                 row.setdefault("errors", []).append(str(exc))
                 continue
             row["l2_3d"].append(float(tm.l2_3d(shot.frames.position[:30], gt_x)) * tm.SCALE["l2_3d"])
+            row["landing"].append(landing_error(shot.frames.position[:30], shot.geometry.gravity, gt_x, gt_g))
             if "floor_found" not in row:
                 geo = shot.geometry
                 row["floor_found"] = geo.floor is not None
@@ -166,18 +193,37 @@ def run_view(tmp: Path, methods: list[str], throws: list[tuple], name, rgb, gt, 
     return out
 
 
+def landing_error(x: np.ndarray, g: np.ndarray, gt_x: np.ndarray, gt_g: np.ndarray) -> float | None:
+    """Metres between where the ball first lands on the estimated scene and on the true one (each its
+    first bounce, a fraction of a 20 Hz step, under its own scene's gravity); None when either does not
+    bounce within the 1.5 s. Unlike the L2 over the whole clip, this does not compound: it is set by the
+    floor's height and tilt and by what stands in the way, which is what a scene gets right or wrong."""
+    from bouncecomp.evaluate import trajectory_metrics as tm
+
+    def at(traj, k):
+        i = min(int(k), len(traj) - 2)
+        return traj[i] + (k - i) * (traj[i + 1] - traj[i])
+
+    k, k_gt = tm.first_bounce(x, g, 20.0, refine=True), tm.first_bounce(gt_x, gt_g, 20.0, refine=True)
+    if k >= len(x) - 1 or k_gt >= len(gt_x) - 1:
+        return None
+    return float(np.linalg.norm(at(x, k) - at(gt_x, k_gt)))
+
+
 def merged(rows: list[dict]) -> list[dict]:
     """Rows of the same view (its throws run in several jobs) as one row: the throws' L2 in job order."""
     out: dict[str, dict] = {}
     for row in rows:
         if row["name"] not in out:
-            out[row["name"]] = {k: (dict(v, l2_3d=list(v["l2_3d"])) if isinstance(v, dict) else v)
+            out[row["name"]] = {k: (dict(v, l2_3d=list(v["l2_3d"]), landing=list(v.get("landing", [])))
+                                    if isinstance(v, dict) else v)
                                 for k, v in row.items()}
             continue
         for method, r in row.items():
             if isinstance(r, dict):
                 into = out[row["name"]][method]
                 into["l2_3d"] += r["l2_3d"]
+                into["landing"] += r.get("landing", [])
                 if r.get("errors"):
                     into["errors"] = into.get("errors", []) + r["errors"]
                 for k, v in r.items():  # the scene's figures, where the first job's throws all failed
@@ -194,6 +240,8 @@ def summarise(rows: list[dict]) -> dict:
         ne = np.array([x["normal_err"] for x in r])
         he = [x["height_err"] for x in r if x["height_err"] is not None]
         l2 = [v for x in r for v in x["l2_3d"]]
+        land = [v for x in r for v in x.get("landing", [])]
+        landed = [v for v in land if v is not None]
         out[method] = {
             "views": len(r), "floors": int(sum(x["floor_found"] for x in r)),
             "normal_med": float(np.median(ne)), "normal_p90": float(np.percentile(ne, 90)),
@@ -202,6 +250,9 @@ def summarise(rows: list[dict]) -> dict:
             "absrel_s": float(np.mean([x["absrel_s"] for x in r])),
             "delta1_s": float(np.mean([x["delta1_s"] for x in r])),
             "l2_med": float(np.median(l2)) if l2 else None, "throws": len(l2),
+            "landing_med": float(np.median(landed)) if landed else None,
+            "landing_p90": float(np.percentile(landed, 90)) if landed else None,
+            "landed": len(landed),
             "l2_ci": median_interval([x["l2_3d"] for x in r]),
             "closer_than_prior": closer_share(rows, method)}
     return out
@@ -231,12 +282,16 @@ def median_interval(per_view: list[list[float]], n_boot: int = 1000, seed: int =
 def markdown(name: str, s: dict) -> str:
     lines = [f"**{name}**", "",
              "| method | floors | normal err med / p90 (deg) | height err med (m) | AbsRel / delta1 | "
-             "median-scaled AbsRel / delta1 | L2 3D median [95% interval] (x1e-4 m^2) | closer than prior |",
-             "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+             "median-scaled AbsRel / delta1 | first landing err med / p90 (m) | "
+             "L2 3D median [95% interval] (x1e-4 m^2) | closer than prior |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for m, v in s.items():
         h = "-" if v["height_med"] is None else f"{v['height_med']:.2f}"
+        land = ("-" if v.get("landing_med") is None else
+                f"{v['landing_med']:.2f} / {v['landing_p90']:.2f} ({v['landed']} of {v['throws']})")
         lines.append(f"| {m} | {v['floors']} of {v['views']} | {v['normal_med']:.1f} / {v['normal_p90']:.1f} | {h} | "
                      f"{v['absrel']:.3f} / {v['delta1']:.3f} | {v['absrel_s']:.3f} / {v['delta1_s']:.3f} | "
+                     f"{land} | "
                      f"{v['l2_med']:.0f} [{v['l2_ci'][0]:.0f}, {v['l2_ci'][1]:.0f}] ({v['throws']} throws) | "
                      f"{'-' if v['closer_than_prior'] is None else format(v['closer_than_prior'], '.0%')} |")
     return "\n".join(lines) + "\n"
