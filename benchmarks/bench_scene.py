@@ -15,10 +15,10 @@ AbsRel and delta1 unscaled and median-scaled, and the median L2 3D (x1e-4 m^2, 3
 with a 95% bootstrap interval over views) of fixed throws simulated on the estimated scene against the
 same launch on the true depth, the first landing error (metres between the first bounces on the two
 scenes; median and 90th percentile, of the throws that bounce in both), and the share of those throws
-put closer to the truth than the box prior puts them. Six throws a view (from 30, 50 and 70% of the width, 40% down, at 0.6 and 2.5 m/s) on
-ProcRooms and the box rooms; 30 on each NYU frame (from 20, 35, 50, 65 and 80% of the width, 35 and
-50% down, at 0.6, 1.5 and 2.5 m/s), since three frames of six throws gave medians that a change of
-1e-6 in the depth moved by a third.
+put closer to the truth than the box prior puts them. Six throws a view (from 30, 50 and 70% of the
+width, 40% down, at 0.6 and 2.5 m/s) on ProcRooms and the box rooms; 30 on each NYU frame (from 20,
+35, 50, 65 and 80% of the width, 35 and 50% down, at 0.6, 1.5 and 2.5 m/s), since three frames of six
+throws gave medians that a change of 1e-6 in the depth moved by a third.
 
 Methods: ``learned, before`` is the shot without the photo's lines (--no-calibrate, the behaviour
 before the lines); ``learned`` the default now (the lines, scale blend); ``learned, network
