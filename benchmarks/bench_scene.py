@@ -201,7 +201,7 @@ def landing_error(x: np.ndarray, g: np.ndarray, gt_x: np.ndarray, gt_g: np.ndarr
     from bouncecomp.evaluate import trajectory_metrics as tm
 
     def at(traj, k):
-        i = min(int(k), len(traj) - 2)
+        i = int(k)  # k < len(traj) - 1: the caller checks
         return traj[i] + (k - i) * (traj[i + 1] - traj[i])
 
     k, k_gt = tm.first_bounce(x, g, 20.0, refine=True), tm.first_bounce(gt_x, gt_g, 20.0, refine=True)
@@ -215,7 +215,7 @@ def merged(rows: list[dict]) -> list[dict]:
     out: dict[str, dict] = {}
     for row in rows:
         if row["name"] not in out:
-            out[row["name"]] = {k: (dict(v, l2_3d=list(v["l2_3d"]), landing=list(v.get("landing", [])))
+            out[row["name"]] = {k: (dict(v, l2_3d=list(v["l2_3d"]), landing=list(v["landing"]))
                                     if isinstance(v, dict) else v)
                                 for k, v in row.items()}
             continue
@@ -223,7 +223,7 @@ def merged(rows: list[dict]) -> list[dict]:
             if isinstance(r, dict):
                 into = out[row["name"]][method]
                 into["l2_3d"] += r["l2_3d"]
-                into["landing"] += r.get("landing", [])
+                into["landing"] += r["landing"]
                 if r.get("errors"):
                     into["errors"] = into.get("errors", []) + r["errors"]
                 for k, v in r.items():  # the scene's figures, where the first job's throws all failed
@@ -240,8 +240,7 @@ def summarise(rows: list[dict]) -> dict:
         ne = np.array([x["normal_err"] for x in r])
         he = [x["height_err"] for x in r if x["height_err"] is not None]
         l2 = [v for x in r for v in x["l2_3d"]]
-        land = [v for x in r for v in x.get("landing", [])]
-        landed = [v for v in land if v is not None]
+        landed = [v for x in r for v in x["landing"] if v is not None]
         out[method] = {
             "views": len(r), "floors": int(sum(x["floor_found"] for x in r)),
             "normal_med": float(np.median(ne)), "normal_p90": float(np.percentile(ne, 90)),
@@ -287,7 +286,7 @@ def markdown(name: str, s: dict) -> str:
              "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for m, v in s.items():
         h = "-" if v["height_med"] is None else f"{v['height_med']:.2f}"
-        land = ("-" if v.get("landing_med") is None else
+        land = ("-" if v["landing_med"] is None else
                 f"{v['landing_med']:.2f} / {v['landing_p90']:.2f} ({v['landed']} of {v['throws']})")
         lines.append(f"| {m} | {v['floors']} of {v['views']} | {v['normal_med']:.1f} / {v['normal_p90']:.1f} | {h} | "
                      f"{v['absrel']:.3f} / {v['delta1']:.3f} | {v['absrel_s']:.3f} / {v['delta1_s']:.3f} | "

@@ -307,21 +307,25 @@ def resimulate(cfg: ShotConfig, rgb: np.ndarray, Kw: Intrinsics, depth: DepthMap
     """
     # The physics of H's rescaled scene is built once: the simulation in it and the continuation
     # after G's correction share one World (the same trajectory, bit for bit, as a fresh one).
-    worlds: dict[int, World] = {}
+    # Keyed by the geometry itself, not its id(): a geometry dropped on a fallback could free its id.
+    worlds: list[tuple[SceneGeometry, World]] = []
 
     def world_of(g: SceneGeometry) -> World:
-        if id(g) not in worlds:
-            worlds[id(g)] = World(g, cfg.physics)
-        return worlds[id(g)]
+        for known, world in worlds:
+            if known is g:
+                return world
+        worlds.append((g, World(g, cfg.physics)))
+        return worlds[-1][1]
 
     try:
         return _resimulate(cfg, rgb, Kw, depth, geo, launch, simulated, raw, upright, camera, encoding, world_of)
     finally:
-        for w in worlds.values():
-            w.close()
+        for _, world in worlds:
+            world.close()
 
 
 def _resimulate(cfg, rgb, Kw, depth, geo, launch, simulated, raw, upright, camera, encoding, world_of):
+    """``resimulate``'s body; ``world_of(geometry)`` gives the one World of that geometry."""
     from ..depth.learned import LearnedDepth, weights_available, weights_path
 
     info: dict = {"mode": cfg.resim}
