@@ -457,13 +457,15 @@ def test_strobe_indices_and_ramp():
 # ---------------------------------------------------------------------------
 # Atomicity
 # ---------------------------------------------------------------------------
-@pytest.mark.parametrize("writer", ["_write_png", "write_exr"])
+@pytest.mark.parametrize("writer", ["PngSequence.write", "write_exr"])
 def test_a_failure_midway_leaves_nothing_and_keeps_the_old_output(base_shot, tmp_path, monkeypatch, writer):
     shot = _with(base_shot, exr=True, prores=True)
     out = tmp_path / "out"
     old = write_shot(shot, out)
     (old / "marker.txt").write_text("the older complete output")
-    real = getattr(export, writer)
+    owner, _, writer = writer.rpartition(".")
+    owner = getattr(export, owner) if owner else export
+    real = getattr(owner, writer)
     calls = {"n": 0}
 
     def failing(*args, **kwargs):
@@ -472,7 +474,7 @@ def test_a_failure_midway_leaves_nothing_and_keeps_the_old_output(base_shot, tmp
             raise OSError("disk full")
         return real(*args, **kwargs)
 
-    monkeypatch.setattr(export, writer, failing)
+    monkeypatch.setattr(owner, writer, failing)
     with pytest.raises(OSError, match="disk full"):
         write_shot(shot, out)
     assert sorted(p.name for p in out.iterdir()) == [STEM]  # no partial folder left
@@ -556,6 +558,29 @@ def test_an_ffmpeg_failure_is_a_shot_error_and_writes_nothing(base_shot, tmp_pat
     with pytest.raises(ShotError, match="ffmpeg failed"):
         write_shot(_with(base_shot, gif=False), out)
     assert list(out.iterdir()) == []
+
+
+def test_an_ffmpeg_that_dies_midway_is_a_shot_error_at_the_next_send_or_close(tmp_path):
+    # Frames reach ffmpeg from the pipe's own thread: its failure must still surface, once.
+    pipe = export.h264_writer(tmp_path / "x.mp4", 64, 48, 24.0)
+    frame = np.zeros((48, 64, 3), np.uint8)
+    pipe.send(frame)
+    pipe._proc.kill()
+    with pytest.raises(ShotError, match="ffmpeg failed"):
+        for _ in range(200):
+            pipe.send(frame)
+        pipe.close()
+    pipe.abort()  # what the shot does after any failure: harmless now
+
+
+def test_the_pipe_sends_every_frame_in_order(tmp_path):
+    frames = [np.full((48, 64, 3), 40 * k, np.uint8) for k in range(6)]
+    pipe = export.FFmpegPipe(tmp_path / "x.rgb", [*export._raw_input("rgb24", 64, 48, 24.0), "-f", "rawvideo"])
+    pipe.QUEUE_BYTES = 1  # one frame waits at a time: the sender blocks on the feeder
+    for f in frames:
+        pipe.send(f)
+    pipe.close()
+    assert (tmp_path / "x.rgb").read_bytes() == b"".join(f.tobytes() for f in frames)
 
 
 # ---------------------------------------------------------------------------

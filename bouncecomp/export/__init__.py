@@ -45,9 +45,11 @@ import io
 import json
 import math
 import os
+import queue
 import shutil
 import subprocess
 import tempfile
+import threading
 import time
 from collections import deque
 from concurrent.futures import ThreadPoolExecutor
@@ -60,6 +62,7 @@ from .. import __version__
 from ..config import save_shot
 from ..errors import BackendUnavailable, InputError, ShotError
 from ..workers import atomic_write
+from .png import PngSequence
 
 TRAJECTORY_FORMAT = 2
 """2: adds "outputs" (every file and sequence written, with its encoding)."""
@@ -243,10 +246,15 @@ def _raw_input(pix_fmt: str, width: int, height: int, fps: float) -> list[str]:
 class FFmpegPipe:
     """One ffmpeg process encoding the raw frames written to its stdin into ``path``.
 
+    Frames go to ffmpeg from a thread of the pipe's own, so the shot renders the
+    next frame while the encoder takes this one (a pipe write blocks until
+    ffmpeg reads it); at most ``QUEUE_BYTES`` of frames (and at least one) wait.
     Its log goes to a temporary file (a full stderr pipe would stall it), and
     is quoted in the error if it fails. ``close`` finishes the file;
     ``abort`` kills the process (on any failure of the shot).
     """
+
+    QUEUE_BYTES = 64 << 20
 
     def __init__(self, path: Path, args: list[str]):
         self.path = Path(path)
@@ -254,19 +262,57 @@ class FFmpegPipe:
         self._proc = subprocess.Popen([ffmpeg_exe(), "-hide_banner", "-nostdin", "-loglevel", "error", "-y",
                                        *args, str(self.path)],
                                       stdin=subprocess.PIPE, stdout=subprocess.DEVNULL, stderr=self._log)
+        self._queue: queue.Queue | None = None
+        self._feeder: threading.Thread | None = None
+        self._failed = False
 
     def send(self, frame: np.ndarray) -> None:
-        """Write one frame: a C-contiguous array in the pixel format the pipe was opened with."""
+        """Queue one frame: a C-contiguous array in the pixel format the pipe was opened with.
+
+        The array must not change after it is sent. Raises the ShotError of an
+        ffmpeg that has failed."""
         frame = np.ascontiguousarray(frame)
         if frame.dtype == np.uint16:
             frame = frame.astype("<u2", copy=False)  # the *le pixel formats
+        if self._failed:
+            raise self._finish_failed()
+        if self._queue is None:
+            self._queue = queue.Queue(max(1, self.QUEUE_BYTES // max(1, frame.nbytes)))
+            self._feeder = threading.Thread(target=self._feed, name="bouncecomp-ffmpeg", daemon=True)
+            self._feeder.start()
+        self._queue.put(frame)
+
+    def _feed(self) -> None:
+        while (frame := self._queue.get()) is not None:
+            if self._failed:
+                continue  # drain, so a sender never blocks on a dead encoder
+            try:
+                self._proc.stdin.write(memoryview(frame).cast("B"))
+            except (BrokenPipeError, OSError, ValueError):
+                self._failed = True
+
+    def _drain(self) -> None:
+        if self._feeder is not None:
+            self._queue.put(None)
+            self._feeder.join()
+            self._feeder = None
+
+    def _finish_failed(self) -> ShotError:
+        """The error of an ffmpeg that stopped reading: its exit status and the end of its log."""
+        self._drain()
         try:
-            self._proc.stdin.write(memoryview(frame).cast("B"))
-        except (BrokenPipeError, OSError):
-            self._proc.wait()
-            raise self._error() from None
+            self._proc.stdin.close()
+        except OSError:
+            pass
+        self._proc.wait()
+        error = self._error()
+        self._log.close()
+        return error
 
     def close(self) -> None:
+        self._drain()
+        if self._failed:
+            raise self._finish_failed()
         try:
             self._proc.stdin.close()
         except OSError:
@@ -278,12 +324,14 @@ class FFmpegPipe:
     def abort(self) -> None:
         if self._proc.poll() is None:
             self._proc.kill()
+        self._drain()
         try:
             self._proc.stdin.close()
         except OSError:
             pass
         self._proc.wait()
-        self._log.close()
+        if not self._log.closed:
+            self._log.close()
 
     def _error(self) -> ShotError:
         self._log.seek(0)
@@ -524,6 +572,10 @@ def _write_frames(shot, tmp: Path, stem: str, frames: Iterable[int], n: int) -> 
             depth="metres along the camera's +z to the ball's visible surface; 0 where there is no ball",
             shadow="linear transmission, 1 = no shadow"))
 
+    if ex.frames:
+        empty_ball = np.zeros((H, W, 4), np.uint8 if bits == 8 else np.uint16)
+        comp_png, ball_png, shadow_png = (PngSequence(b) for b in (
+            shot.photo.rgb, empty_ball, shadow_matte(None, W, H, bits)))
     pipes: list = []
     files = FileWriters(write_threads())
     try:
@@ -554,7 +606,7 @@ def _write_frames(shot, tmp: Path, stem: str, frames: Iterable[int], n: int) -> 
             if ex.frames or video or gif:
                 comp = shot.comp_frame(i)  # composited once, for the sequence, the video and the GIF
                 if ex.frames:
-                    files.submit(_write_png, tmp / "comp" / frame_name(stem, "", number), comp)
+                    files.submit(comp_png.write, tmp / "comp" / frame_name(stem, "", number), comp)
                 if video:
                     video.send(comp)
                 if gif:
@@ -566,8 +618,8 @@ def _write_frames(shot, tmp: Path, stem: str, frames: Iterable[int], n: int) -> 
                 png = ball_srgb(ball, W, H, bits) if ex.frames else None
                 mat = shadow_matte(shadow, W, H, bits) if ex.frames else None
                 if ex.frames:
-                    files.submit(_write_png, tmp / "ball" / frame_name(stem, "_ball", number), png)
-                    files.submit(_write_png, tmp / "shadow" / frame_name(stem, "_shadow", number), mat)
+                    files.submit(ball_png.write, tmp / "ball" / frame_name(stem, "_ball", number), png)
+                    files.submit(shadow_png.write, tmp / "shadow" / frame_name(stem, "_shadow", number), mat)
                 if ball_mov:
                     share = ex.frames and bits == 16
                     ball_mov.send(png if share else ball_srgb(ball, W, H, 16))
