@@ -14,7 +14,8 @@ Rows (the shipped defaults: learned depth, ``--resim full``, tennis, 1.5 s at
   process, the scene cache filled by a first shot;
 - ``preview``: ``--preview`` in a fresh process, empty cache;
 - ``4k``: a 3840x2160 copy of the photo, 3 s at 30 fps, fresh process: wall and
-  peak RSS;
+  peak RSS (of the command's process, and summed over it and the processes it starts:
+  its render process, ffmpeg);
 - ``sizes``: the same throw on copies 1920 and 640 wide (cold CLI), and the ratio.
 
 Every run is a child process that imports this checkout (PYTHONPATH), so the
@@ -48,6 +49,33 @@ def _env(cache: Path) -> dict:
     return {**os.environ, "PYTHONPATH": str(REPO), "BOUNCECOMP_CACHE": str(cache)}
 
 
+TREE_RSS = []
+"""The peak, over each run so far, of the summed RSS (MiB) of the process and every process under it (its render
+process, ffmpeg), sampled every 0.1 s (about 2 ms a sample): a shot is several processes, and the
+largest alone is not its memory."""
+
+
+def _tree_rss_mib(pid: int) -> float:
+    children: dict[int, list[int]] = {}
+    for entry in os.listdir("/proc"):
+        if entry.isdigit():
+            try:
+                with open(f"/proc/{entry}/stat") as f:
+                    children.setdefault(int(f.read().rsplit(")", 1)[1].split()[1]), []).append(int(entry))
+            except (OSError, IndexError, ValueError):
+                pass
+    total, todo = 0, [pid]
+    while todo:
+        q = todo.pop()
+        try:
+            with open(f"/proc/{q}/status") as f:
+                total += next((int(line.split()[1]) for line in f if line.startswith("VmRSS:")), 0)
+        except OSError:
+            pass
+        todo += children.get(q, [])
+    return total / 1024.0
+
+
 def run(args: list[str], cache: Path) -> tuple[float, float, str]:
     """Wall seconds, peak RSS (MiB) and stdout of one child process; exits if it fails."""
     import threading
@@ -59,8 +87,19 @@ def run(args: list[str], cache: Path) -> tuple[float, float, str]:
                for k, f in (("out", p.stdout), ("err", p.stderr))]
     for r in readers:
         r.start()
+    done, peak = threading.Event(), [0.0]
+
+    def sample():
+        while not done.wait(0.1):
+            peak[0] = max(peak[0], _tree_rss_mib(p.pid))
+
+    sampler = threading.Thread(target=sample, daemon=True)
+    sampler.start()
     _, status, usage = os.wait4(p.pid, 0)  # this child's own rusage: its peak RSS
     wall = time.perf_counter() - t0
+    done.set()
+    sampler.join()
+    TREE_RSS.append(peak[0])
     for r in readers:
         r.join()
     p.returncode = os.waitstatus_to_exitcode(status)
@@ -116,7 +155,8 @@ def main() -> None:
     if "cold" in rows:
         runs = [shot(args.photo, tmp / "cold", next(fresh)) for _ in range(n)]
         print(f"cold CLI 1280x720            {med(r[0] for r in runs):6.2f} s   peak RSS "
-              f"{med(r[1] for r in runs):5.0f} MiB   ({runs[0][2]['frames']} frames)")
+              f"{med(r[1] for r in runs):5.0f} MiB, all its processes {med(TREE_RSS[-n:]):5.0f} MiB   "
+              f"({runs[0][2]['frames']} frames)")
         stages = runs[0][2]["timings_s"]
         print("  stages (s): " + ", ".join(f"{k} {med(r[2]['timings_s'][k] for r in runs):.2f}" for k in stages)
               + f"; outside the stages {med(r[0] - sum(r[2]['timings_s'].values()) for r in runs):.2f}"
@@ -155,13 +195,15 @@ print(json.dumps(times))
             print("--preview                    n/a (no --preview)")
         else:
             runs = [shot(args.photo, tmp / "preview", next(fresh), "--preview") for _ in range(n)]
-            print(f"--preview cold               {med(r[0] for r in runs):6.2f} s")
+            print(f"--preview cold               {med(r[0] for r in runs):6.2f} s   peak RSS "
+                  f"{med(r[1] for r in runs):5.0f} MiB, all its processes {med(TREE_RSS[-n:]):5.0f} MiB")
 
     if "4k" in rows:
         big = resized(args.photo, 3840, tmp)
         runs = [shot(big, tmp / "4k", next(fresh), "--duration", "3") for _ in range(args.repeat_4k)]
         print(f"3840x2160, 3 s, cold CLI     {med(r[0] for r in runs):6.2f} s   peak RSS "
-              f"{max(r[1] for r in runs):5.0f} MiB   ({runs[0][2]['frames']} frames)")
+              f"{max(r[1] for r in runs):5.0f} MiB, all its processes {max(TREE_RSS[-args.repeat_4k:]):5.0f} MiB   "
+              f"({runs[0][2]['frames']} frames)")
         print("  stages (s): " + ", ".join(f"{k} {v:.2f}" for k, v in runs[0][2]['timings_s'].items()))
 
     if "sizes" in rows:

@@ -258,6 +258,7 @@ def render_cmd(
     with _boundary("nothing was written"):
         from .export import check_exports, check_output_root, write_shot
         from .pipeline import compose, render_frames
+        from .render.process import start as start_renderer
 
         cfg, photo = build_config(shot, photo)
         check_output_root(out_dir)
@@ -269,14 +270,22 @@ def render_cmd(
 
         if not (quiet or as_json):
             err.print(f"[bold]bouncecomp[/] {photo}")
-        folders = []
-        for k, vcfg in enumerate(variant_configs(cfg, shot["variants"]), start=1):
-            result = compose(photo, vcfg, on_stage=on_stage, render=False, cache=shot["cache"] is not False)
-            for note in result.notes:
-                logging.getLogger("bouncecomp").info(note)
-            name = f"{result.stem}_v{k}" if shot["variants"] > 1 else None
-            # Each frame is written while the next one renders.
-            folders.append(write_shot(result, out_dir, name=name, frames=render_frames(result, on_stage=on_stage)))
+        # The renderer gets ready (imports, GL, textures) in a process of its own while the scene is built.
+        renderer = (start_renderer(cfg.ball, cfg.render.platform, cache=shot["cache"] is not False)
+                    if _AS_COMMAND["on"] else None)
+        try:
+            folders = []
+            for k, vcfg in enumerate(variant_configs(cfg, shot["variants"]), start=1):
+                result = compose(photo, vcfg, on_stage=on_stage, render=False, cache=shot["cache"] is not False)
+                for note in result.notes:
+                    logging.getLogger("bouncecomp").info(note)
+                name = f"{result.stem}_v{k}" if shot["variants"] > 1 else None
+                # Each frame is written while the next one renders.
+                folders.append(write_shot(result, out_dir, name=name,
+                                          frames=render_frames(result, on_stage=on_stage, renderer=renderer)))
+        finally:
+            if renderer is not None:
+                renderer.close()
         folder = folders[0]
     summary = {
         "photo": str(photo), "output": str(folder), "outputs": [str(f) for f in folders], "frames": len(result.frames), "fps": cfg.export.fps,
@@ -751,8 +760,15 @@ def dataset_show_cmd(
               f"(median depth span {s['median_depth_span_cm']:.0f} cm)")
 
 
+_AS_COMMAND = {"on": False}
+"""Set by ``main``: this process is the bouncecomp command (the console script, ``python -m bouncecomp``), so a
+render process it spawns re-runs no caller's script (``app`` called from a script without a ``__main__``
+guard renders in its own process)."""
+
+
 def main(argv: Optional[list[str]] = None) -> None:
     """Console-script entry point."""
+    _AS_COMMAND["on"] = True
     app(args=argv, prog_name="bouncecomp")
 
 

@@ -415,7 +415,7 @@ def render_shot(shot: Shot, *, on_stage: Optional[StageCallback] = None) -> Shot
     return shot
 
 
-def render_frames(shot: Shot, *, on_stage: Optional[StageCallback] = None) -> Iterator[int]:
+def render_frames(shot: Shot, *, on_stage: Optional[StageCallback] = None, renderer=None) -> Iterator[int]:
     """The render stage a frame at a time: yields each frame's index once its ball and shadow layers
     are in ``shot.ball`` and ``shot.shadow``, so a writer can store frame i while frame i + 1 renders
     (``export.write_shot(frames=...)``). ``shot.timings["render"]`` counts the time spent rendering,
@@ -425,21 +425,31 @@ def render_frames(shot: Shot, *, on_stage: Optional[StageCallback] = None) -> It
     states are interpolated from the physics-rate trajectory (never across a contact), not from the
     output-rate frames. A ``--preview`` renders only the strobe's frames (``_render_strobe_frames``),
     all before the first index is yielded.
+
+    renderer: a ``render.process.RenderProcess`` to render in (started before the scene was built, so
+    its imports, GL context and textures are ready); the frames it cannot give are rendered here.
     """
     from .render.ball import render_frame
     from .render.lighting import estimate_rig
     from .render.motion import shutter_times, states_at
+    from .render.process import RenderFailed
     from .render.textures import ball_texture
 
     t0 = time.perf_counter()
     cfg, frames, geo, final = shot.config, shot.frames, shot.geometry, shot.trajectory
-    # The ball's maps, drawn now (render_frame reuses them); a shot that uses the cache keeps them there.
-    if shot.scene_cache != "off":
-        from .cache import cached_arrays
+    remote = renderer if renderer is not None and renderer.alive else None
 
-        ball_texture(cfg.ball, store=cached_arrays)
-    else:
-        ball_texture(cfg.ball)
+    def draw_texture():
+        # The ball's maps, drawn now (render_frame reuses them); a shot that uses the cache keeps them there.
+        if shot.scene_cache != "off":
+            from .cache import cached_arrays
+
+            ball_texture(cfg.ball, store=cached_arrays)
+        else:
+            ball_texture(cfg.ball)
+
+    if remote is None:
+        draw_texture()
     rs = cfg.render
     g = np.asarray(geo.gravity, dtype=np.float64)
     up = -g / np.linalg.norm(g) if np.linalg.norm(g) > 0 else None
@@ -452,23 +462,48 @@ def render_frames(shot: Shot, *, on_stage: Optional[StageCallback] = None) -> It
     scene = _scene_depth(shot)
     mesh = (geo.vertices, geo.faces)
 
-    def render(i: int):
+    def local(i: int):
         return render_frame(shot.intrinsics, positions[i], orientations[i], cfg.ball, mesh, rs,
                             lights=shot.lighting, scene_depth=scene)
+
+    def remote_call(call):
+        """``call(remote)``, or None once the render process has failed (this process renders from then on)."""
+        nonlocal remote
+        if remote is None:
+            return None
+        try:
+            return call(remote)
+        except RenderFailed:
+            remote = None
+            draw_texture()
+            return None
+
+    def bind(r) -> None:
+        r.bind(shot.intrinsics, positions, orientations, cfg.ball, mesh, rs, shot.lighting, scene)
 
     if cfg.export.preview:
         if scene is None:  # occlusion by the mesh: the depth image render_frame would make of it, made once
             from .render.ball import mesh_scene_depth
 
-            scene = mesh_scene_depth(shot.intrinsics, mesh, rs.platform)
+            scene = remote_call(lambda r: r.scene_depth(shot.intrinsics, mesh, rs.platform))
+            if scene is None:
+                scene = mesh_scene_depth(shot.intrinsics, mesh, rs.platform)
+        remote_call(bind)
+
+        def render(i: int):
+            got = remote_call(lambda r: r.request([i]) or r.next_frame(i))
+            return got if got is not None else local(i)
+
         _render_strobe_frames(shot, positions, scene, render)
         _rendered(shot, time.perf_counter() - t0, on_stage)
         yield from range(len(frames))
         return
+    remote_call(lambda r: bind(r) or r.request(range(len(frames))))
     spent = time.perf_counter() - t0
     for i in range(len(frames)):
         t0 = time.perf_counter()
-        ball, shadow = render(i)
+        got = remote_call(lambda r: r.next_frame(i))
+        ball, shadow = got if got is not None else local(i)
         shot.ball.append(ball)
         shot.shadow.append(shadow)
         spent += time.perf_counter() - t0

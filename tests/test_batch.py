@@ -303,7 +303,8 @@ def _wait_for_group_exit(pgid: int, timeout: float = 60.0) -> None:
         except ProcessLookupError:
             return
         time.sleep(0.05)
-    raise AssertionError("the killed batch's workers are still running")
+    left = subprocess.run(["ps", "-o", "pid,stat,etime,args", "-g", str(pgid)], capture_output=True, text=True).stdout
+    raise AssertionError(f"the killed batch's workers are still running:\n{left}")
 
 
 @pytest.fixture

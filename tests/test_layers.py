@@ -88,10 +88,14 @@ def test_every_package_is_in_the_install_list():
 
 
 @pytest.mark.skipif(not (weights_available() and models_available()), reason="the shipped networks are not here")
-def test_the_cli_shot_loads_nothing_above_the_stages_and_no_optional_backend(tmp_path):
+@pytest.mark.parametrize("render_process", [True, False], ids=["render-process", "one-process"])
+def test_the_cli_shot_loads_nothing_above_the_stages_and_no_optional_backend(tmp_path, render_process):
     """`bouncecomp PHOTO` with the shipped defaults (learned depth, --resim full): after the shot, nothing of
     synth/, evaluate/ or the trainers is loaded, nor Ray or transformers, nor torch: the depth network
-    and G and H run in NumPy (depth/infer.py, resim/infer.py)."""
+    and G and H run in NumPy (depth/infer.py, resim/infer.py). With its render process (the default) the
+    command never imports pyrender itself; with BOUNCECOMP_RENDER_PROCESS=0 it renders in its own."""
+    import os
+
     import cv2
 
     from bouncecomp.evaluate.boxrooms import render_box_room
@@ -105,11 +109,15 @@ sys.argv = ["bouncecomp", {str(tmp_path / 'room.png')!r}, "--out", {str(tmp_path
 from bouncecomp.cli import main
 main()
 """
-    run = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=300)
+    env = {k: v for k, v in os.environ.items() if k != "BOUNCECOMP_RENDER_PROCESS"}
+    if not render_process:
+        env["BOUNCECOMP_RENDER_PROCESS"] = "0"
+    run = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=300, env=env)
     assert run.returncode == 0, run.stderr
     loaded = json.loads(run.stdout.strip().splitlines()[-1])
     assert (tmp_path / "out" / "room" / "trajectory.json").is_file()
-    assert {"pyrender", "bouncecomp.resim.resimulate", "bouncecomp.depth.infer"} <= set(loaded)
+    assert {"bouncecomp.render.ball", "bouncecomp.resim.resimulate", "bouncecomp.depth.infer"} <= set(loaded)
+    assert ("pyrender" in loaded) is not render_process
     unwanted = ("bouncecomp.synth", "bouncecomp.evaluate", "bouncecomp.training", "ray", "transformers", "torch")
     assert not [m for m in loaded if m.startswith(unwanted)], loaded
 

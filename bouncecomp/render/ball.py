@@ -440,6 +440,16 @@ def mesh_scene_depth(K: Intrinsics, scene_mesh: SceneMesh, platform: str = "auto
     return stage.mesh_depth(K, platform)
 
 
+def warm_up(ball: Ball, platform: str = "auto") -> None:
+    """Make the GL context and compile what a shot of ``ball`` draws with, on a few pixels, before the scene is
+    known (the render process does this while the main process builds the scene). Leaves no scene behind."""
+    K = Intrinsics(fx=8.0, fy=8.0, cx=3.5, cy=3.5, width=8, height=8)
+    triangle = (np.array([[-1.0, -1.0, 2.0], [1.0, -1.0, 2.0], [0.0, 1.0, 2.0]]), np.array([[0, 1, 2]]))
+    mesh_scene_depth(K, triangle, platform)  # the occluder's depth pass
+    render_frame(K, [(0.0, 0.0, 1.0)], [(0.0, 0.0, 0.0, 1.0)], ball, settings=RenderSettings(platform=platform))
+    _get_stage(platform).set_occluder(None)
+
+
 def render_frame(K: Intrinsics, positions, orientations, ball: Ball, scene_mesh: SceneMesh = None,
                  settings: RenderSettings = _DEFAULT_SETTINGS, *, lights: LightRig | None = None,
                  scene_depth: SceneDepth | None = None) -> tuple[BallCrop, ShadowCrop]:

@@ -1,0 +1,219 @@
+"""The render stage in a process of its own, started before the scene is built.
+
+A cold shot spends over a second importing pyrender (trimesh, SciPy, networkx,
+PyOpenGL), making a GL context, compiling shaders and drawing the ball's
+textures, and none of that needs the scene. So the CLI starts this process
+first (:class:`RenderProcess`): it does all of that on the second core while the
+main process calibrates, estimates depth, builds the scene and simulates; then
+it renders the frames the main process asks for, with the same function
+(``ball.render_frame``) and so the same pixels, while the main process
+composites and writes the frame before.
+
+It is a convenience, never a second path to a different result: when it cannot
+start, fails, dies or stops answering, the main process renders the frames it
+has not had in its own process, as it would have without it (and raises
+whatever that raises). Plain data crosses the pipe: intrinsics, states,
+settings, the scene's depth or mesh, and the crops that come back.
+"""
+from __future__ import annotations
+
+import logging
+import multiprocessing
+import os
+import signal
+import sys
+from typing import Optional
+
+import numpy as np
+
+__all__ = ["RenderProcess"]
+
+log = logging.getLogger("bouncecomp")
+
+WAIT_S = 120.0
+"""How long the main process waits for one answer (the first includes the process's start) before it
+gives up on it and renders itself."""
+
+
+class RenderFailed(Exception):
+    """The render process could not give a frame; the caller renders it itself."""
+
+
+def _serve(conn, ball, platform: str, cache: bool) -> None:
+    """The render process: get ready (imports, GL, shaders, textures), then answer the main process."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the main process's to handle
+    devnull = os.open(os.devnull, os.O_WRONLY)  # GL and driver chatter stay out of the user's terminal
+    os.dup2(devnull, 1)
+    os.dup2(devnull, 2)
+    try:
+        from .ball import mesh_scene_depth, render_frame, warm_up
+        from .textures import ball_texture
+
+        if cache:
+            from ..cache import cached_arrays
+
+            ball_texture(ball, store=cached_arrays)
+        warm_up(ball, platform)
+    except BaseException as exc:  # noqa: BLE001 - whatever it is, the main process renders instead
+        conn.send(("failed", f"{type(exc).__name__}: {exc}"))
+        return
+    conn.send(("ready", None))
+    job = None
+    while True:
+        try:
+            msg = conn.recv()
+        except (EOFError, OSError):
+            return
+        if msg is None:
+            return
+        kind, body = msg
+        try:
+            if kind == "job":
+                job = body
+            elif kind == "frames":
+                K, positions, orientations, ball, mesh, rs, lights, scene = job
+                for i in body:
+                    crop, matte = render_frame(K, positions[i], orientations[i], ball, mesh, rs, lights=lights,
+                                               scene_depth=scene)
+                    conn.send(("frame", (i, crop, matte)))
+            elif kind == "scene_depth":
+                K, mesh, platform = body
+                conn.send(("scene_depth", mesh_scene_depth(K, mesh, platform)))
+        except BaseException as exc:  # noqa: BLE001
+            conn.send(("failed", f"{type(exc).__name__}: {exc}"))
+            return
+
+
+class RenderProcess:
+    """A render process for the shots of one command; ``close`` (or leaving ``with``) stops it.
+
+    ball, platform and cache: what it prepares while the scene is built (the
+    ball's textures, from the scene cache when ``cache``; the GL platform).
+    """
+
+    def __init__(self, ball, platform: str = "auto", cache: bool = True):
+        ctx = multiprocessing.get_context("spawn")  # never fork: a forked GL context is undefined behaviour
+        self._conn, child = ctx.Pipe()
+        self._proc = ctx.Process(target=_serve, args=(child, ball, platform, cache), name="bouncecomp-render",
+                                 daemon=True)
+        self._proc.start()
+        child.close()
+        self._ready = False
+        self._alive = True
+        self._pending: list[int] = []
+
+    @property
+    def alive(self) -> bool:
+        return self._alive
+
+    def __enter__(self) -> "RenderProcess":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def _receive(self, expect: str):
+        """The next answer of kind ``expect``; RenderFailed (and the process stopped) otherwise."""
+        try:
+            while True:
+                if not self._conn.poll(WAIT_S):
+                    raise RenderFailed(f"no answer in {WAIT_S:.0f} s")
+                kind, body = self._conn.recv()
+                if kind == "ready":
+                    self._ready = True
+                    if expect == "ready":
+                        return None
+                    continue
+                if kind == "failed":
+                    raise RenderFailed(body)
+                if kind != expect:
+                    raise RenderFailed(f"answered {kind}, not {expect}")
+                return body
+        except (EOFError, OSError) as exc:
+            self._stop()
+            raise RenderFailed(f"it stopped ({type(exc).__name__})") from None
+        except RenderFailed as exc:
+            self._stop()
+            log.debug("render process: %s; rendering in this process", exc)
+            raise
+
+    def _send(self, msg) -> None:
+        if not self._alive:
+            raise RenderFailed("it has stopped")
+        try:
+            self._conn.send(msg)
+        except (OSError, ValueError) as exc:
+            self._stop()
+            raise RenderFailed(f"it stopped ({type(exc).__name__})") from None
+
+    def bind(self, K, positions: np.ndarray, orientations: np.ndarray, ball, mesh, rs, lights, scene) -> None:
+        """The frame-independent part of a shot's render: every frame after this is of that shot."""
+        if self._pending:  # a shot before left frames in the pipe (it failed midway): start afresh here
+            self._stop()
+            raise RenderFailed("a shot before did not take all its frames")
+        if not self._ready:  # a large message is sent only to a process that reads
+            self._receive("ready")
+        self._send(("job", (K, positions, orientations, ball, mesh, rs, lights, scene)))
+
+    def request(self, indices) -> None:
+        """Ask for these frames, rendered in this order; ``next_frame`` takes them as they come."""
+        indices = [int(i) for i in indices]
+        self._send(("frames", indices))
+        self._pending += indices
+
+    def next_frame(self, i: int):
+        """(BallCrop, ShadowCrop) of frame ``i``, the next one requested; RenderFailed if it cannot be had."""
+        if not self._pending or self._pending[0] != i:
+            raise RenderFailed(f"frame {i} was not the next one asked for")
+        got, crop, matte = self._receive("frame")
+        self._pending.pop(0)
+        if got != i:
+            self._stop()
+            raise RenderFailed(f"sent frame {got} for {i}")
+        return crop, matte
+
+    def scene_depth(self, K, mesh, platform: str):
+        """``ball.mesh_scene_depth`` made in the render process."""
+        if not self._ready:
+            self._receive("ready")
+        self._send(("scene_depth", (K, mesh, platform)))
+        return self._receive("scene_depth")
+
+    def _stop(self) -> None:
+        self._alive = False
+        if self._proc.is_alive():
+            self._proc.kill()
+        self._proc.join(5)
+        self._conn.close()
+
+    def close(self) -> None:
+        if not self._alive:
+            return
+        if self._pending:  # it is still rendering frames no one will take (a failed shot, Ctrl-C)
+            self._stop()
+            return
+        self._alive = False
+        try:
+            self._conn.send(None)
+        except (OSError, ValueError):
+            pass
+        self._proc.join(2)
+        if self._proc.is_alive():
+            self._proc.kill()
+            self._proc.join(5)
+        self._conn.close()
+
+
+def start(ball, platform: str = "auto", cache: bool = True) -> Optional[RenderProcess]:
+    """A RenderProcess, or None where it would not help or cannot start (the shot then renders in this process).
+
+    None when this process already has pyrender (a warm process: its renderer is ready, and a second would
+    only cost), when ``BOUNCECOMP_RENDER_PROCESS=0``, or when no process can be started.
+    """
+    if "pyrender" in sys.modules or os.environ.get("BOUNCECOMP_RENDER_PROCESS", "").strip() == "0":
+        return None
+    try:
+        return RenderProcess(ball, platform, cache)
+    except (OSError, RuntimeError, ValueError) as exc:
+        log.debug("no render process (%s); rendering in this process", exc)
+        return None

@@ -1,0 +1,128 @@
+"""The render stage in a process of its own (render/process.py): the same files, and the frames it cannot give
+are rendered in the main process."""
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from bouncecomp import ShotConfig, compose, write_shot
+from bouncecomp.config import DepthSettings, ExportSettings, PhysicsSettings, Throw, load_ball
+from bouncecomp.pipeline import render_frames
+from bouncecomp.render.process import RenderProcess
+
+from conftest import room_photo
+
+FAST = ["--duration", "0.6", "--fps", "10", "--depth-backend", "prior", "--ball", "tennis", "--start-depth", "0.8"]
+REPO = Path(__file__).resolve().parent.parent
+
+# The command as a user runs it (``main``, so the render process may start), then whether this process had to
+# import pyrender itself.
+_COMMAND = """
+import json, sys
+from bouncecomp.cli import main
+try:
+    main(sys.argv[1:])
+except SystemExit as exit:
+    code = exit.code
+print(json.dumps({"code": code, "pyrender_here": "pyrender" in sys.modules}))
+"""
+
+
+def _command(tmp_path: Path, out: Path, *args: str, process: bool) -> dict:
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    env.pop("BOUNCECOMP_RENDER_PROCESS", None)
+    if not process:
+        env["BOUNCECOMP_RENDER_PROCESS"] = "0"
+    r = subprocess.run([sys.executable, "-c", _COMMAND, *args, "--out", str(out), "-q"], capture_output=True,
+                       text=True, timeout=300, env=env, cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    return json.loads(r.stdout.strip().splitlines()[-1])
+
+
+def _tree(folder: Path) -> dict[str, bytes]:
+    return {p.relative_to(folder).as_posix(): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+@pytest.mark.parametrize("extra", [[], ["--preview"], ["--variants", "2", "--motion-blur", "3"]],
+                         ids=["shot", "preview", "variants"])
+def test_the_command_renders_in_its_own_process_and_writes_the_same_bytes(tmp_path, extra):
+    photo = room_photo(tmp_path / "room.png")
+    there = _command(tmp_path, tmp_path / "a", str(photo), *FAST, *extra, process=True)
+    here = _command(tmp_path, tmp_path / "b", str(photo), *FAST, *extra, process=False)
+    assert there == {"code": 0, "pyrender_here": False}  # every frame came from the render process
+    assert here == {"code": 0, "pyrender_here": True}
+    a, b = _tree(tmp_path / "a"), _tree(tmp_path / "b")
+    assert len(a) >= (2 if "--preview" in extra else 10) and a == b
+
+
+@pytest.fixture(scope="module")
+def scene(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("scene")
+    cfg = ShotConfig(ball=load_ball("tennis"), physics=PhysicsSettings(duration=0.5),
+                     depth=DepthSettings(backend="prior"), export=ExportSettings(fps=12),
+                     throw=Throw(start_uv=(40, 40), start_depth=2.0, direction=(1.0, -0.5, 0.0), speed=2.0))
+    photo = room_photo(folder / "room.png")
+    shot = compose(photo, cfg, render=False)
+    reference = _tree(write_shot(shot, folder / "reference", frames=render_frames(shot)))
+    return photo, cfg, reference
+
+
+def _written(scene, tmp_path, renderer, after_first=None) -> dict[str, bytes]:
+    photo, cfg, _ = scene
+    shot = compose(photo, cfg, render=False)
+    frames = render_frames(shot, renderer=renderer)
+
+    def watched():
+        for i in frames:
+            if i == 0 and after_first:
+                after_first()
+            yield i
+
+    return _tree(write_shot(shot, tmp_path / "out", frames=watched()))
+
+
+def test_a_render_process_gives_the_frames_of_this_process(scene, tmp_path):
+    with RenderProcess(load_ball("tennis")) as r:
+        assert _written(scene, tmp_path, r) == scene[2]
+        assert r.alive
+
+
+def test_a_render_process_that_cannot_start_leaves_the_frames_to_this_process(scene, tmp_path):
+    saved = os.environ.get("PYOPENGL_PLATFORM")
+    os.environ["PYOPENGL_PLATFORM"] = "no-such-platform"  # what the process inherits: it fails in its warm-up
+    try:
+        r = RenderProcess(load_ball("tennis"))
+    finally:
+        if saved is None:
+            os.environ.pop("PYOPENGL_PLATFORM")
+        else:
+            os.environ["PYOPENGL_PLATFORM"] = saved
+    with r:
+        assert _written(scene, tmp_path, r) == scene[2]
+        assert not r.alive
+
+
+def test_a_render_process_that_dies_midway_leaves_the_rest_to_this_process(scene, tmp_path):
+    with RenderProcess(load_ball("tennis")) as r:
+        assert _written(scene, tmp_path, r, after_first=r._proc.kill) == scene[2]
+        assert not r.alive
+
+
+def test_a_render_process_is_not_started_by_a_script_calling_the_app(tmp_path):
+    # A caller's script without a __main__ guard would run again in a spawned process: app() alone never starts one.
+    photo = room_photo(tmp_path / "room.png")
+    script = tmp_path / "caller.py"
+    script.write_text("import sys\nfrom bouncecomp.cli import app\n"
+                      f"app({[str(photo), *FAST, '--out', str(tmp_path / 'out'), '-q']!r}, standalone_mode=False)\n"
+                      "print('pyrender' in sys.modules)\n")
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    env.pop("BOUNCECOMP_RENDER_PROCESS", None)
+    r = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=300, env=env)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip().splitlines()[-1] == "True"  # it rendered in its own process, once
+    assert [p.name for p in (tmp_path / "out").iterdir()] == ["room"]
