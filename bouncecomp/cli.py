@@ -258,6 +258,7 @@ def render_cmd(
     with _boundary("nothing was written"):
         from .export import check_exports, check_output_root, write_shot
         from .pipeline import compose, render_frames
+        from .image import photo_pixels
         from .render.process import start as start_renderer
 
         cfg, photo = build_config(shot, photo)
@@ -271,8 +272,8 @@ def render_cmd(
         if not (quiet or as_json):
             err.print(f"[bold]bouncecomp[/] {photo}")
         # The renderer gets ready (imports, GL, textures) in a process of its own while the scene is built.
-        renderer = (start_renderer(cfg.ball, cfg.render.platform, cache=shot["cache"] is not False)
-                    if _AS_COMMAND["on"] else None)
+        renderer = (start_renderer(cfg.ball, cfg.render.platform, cache=shot["cache"] is not False,
+                                   pixels=photo_pixels(photo)) if _AS_COMMAND["on"] else None)
         try:
             folders = []
             for k, vcfg in enumerate(variant_configs(cfg, shot["variants"]), start=1):

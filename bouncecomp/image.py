@@ -112,6 +112,18 @@ def is_photo_path(path: str | os.PathLike) -> bool:
     return Path(path).suffix.lower() in PHOTO_EXTENSIONS
 
 
+def photo_pixels(path: str | os.PathLike) -> int | None:
+    """Width times height of the photo at ``path`` from its header alone, or None when it cannot be read
+    (``load_photo`` says why)."""
+    try:
+        with open(path, "rb") as fh:
+            _register_heif()
+            with Image.open(fh, formats=_PILLOW_FORMATS) as im:
+                return int(im.size[0]) * int(im.size[1])
+    except Exception:  # noqa: BLE001 - any failure here is load_photo's to report, with its message
+        return None
+
+
 # ---------------------------------------------------------------------------
 # Loading
 # ---------------------------------------------------------------------------

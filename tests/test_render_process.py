@@ -126,3 +126,19 @@ def test_a_render_process_is_not_started_by_a_script_calling_the_app(tmp_path):
     assert r.returncode == 0, r.stderr
     assert r.stdout.strip().splitlines()[-1] == "True"  # it rendered in its own process, once
     assert [p.name for p in (tmp_path / "out").iterdir()] == ["room"]
+
+
+def test_no_render_process_for_a_large_or_unreadable_photo_or_when_turned_off(tmp_path, monkeypatch):
+    from bouncecomp.image import photo_pixels
+    from bouncecomp.render import process
+
+    ball = load_ball("tennis")
+    assert photo_pixels(room_photo(tmp_path / "room.png")) == 160 * 120
+    assert photo_pixels(tmp_path / "missing.png") is None
+    assert process.start(ball, pixels=process.MAX_PIXELS + 1) is None  # a 4K plate renders in the main process
+    assert process.start(ball, pixels=None) is None
+    monkeypatch.setitem(sys.modules, "pyrender", sys.modules.get("pyrender", object()))
+    assert process.start(ball, pixels=1000) is None  # this process renders warm already
+    monkeypatch.delitem(sys.modules, "pyrender")
+    monkeypatch.setenv("BOUNCECOMP_RENDER_PROCESS", "0")
+    assert process.start(ball, pixels=1000) is None

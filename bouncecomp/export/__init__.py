@@ -254,7 +254,7 @@ class FFmpegPipe:
     ``abort`` kills the process (on any failure of the shot).
     """
 
-    QUEUE_BYTES = 64 << 20
+    QUEUE_BYTES = 32 << 20
 
     def __init__(self, path: Path, args: list[str]):
         self.path = Path(path)

@@ -127,10 +127,11 @@ class PngSequence:
             raise ValueError(f"frame {image.shape} {image.dtype} is not the sequence's {self._shape} {self._dtype}")
         rows, bpp = _rows(image)
         same = self._background_bands()
-        changed = np.any(rows != self._rows, axis=1)
         bands = []
         for k, y in enumerate(range(0, len(rows), BAND)):
-            bands.append(_band(rows[y:y + BAND], bpp, FRAME_LEVEL) if changed[y:y + BAND].any() else same[k])
+            band = rows[y:y + BAND]
+            # Band by band, so the comparison holds a band's worth of memory, not a frame's.
+            bands.append(same[k] if np.array_equal(band, self._rows[y:y + BAND]) else _band(band, bpp, FRAME_LEVEL))
         return _png(image, bands)
 
     def write(self, path: Path, image: np.ndarray) -> None:
