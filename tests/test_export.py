@@ -573,6 +573,20 @@ def test_an_ffmpeg_that_dies_midway_is_a_shot_error_at_the_next_send_or_close(tm
     pipe.abort()  # what the shot does after any failure: harmless now
 
 
+def test_abort_returns_even_with_the_queue_lock_left_taken(tmp_path):
+    # SIGTERM in a batch worker can stop the sender inside the queue with its lock taken: abort must not
+    # wait on that lock (a worker once hung there for good).
+    import threading
+
+    pipe = export.h264_writer(tmp_path / "x.mp4", 64, 48, 24.0)
+    pipe.send(np.zeros((48, 64, 3), np.uint8))
+    pipe._queue.mutex.acquire()  # what the interrupted sender leaves behind
+    done = threading.Event()
+    threading.Thread(target=lambda: (pipe.abort(), done.set()), daemon=True).start()
+    assert done.wait(20), "abort waited on the queue's lock"
+    assert pipe._proc.poll() is not None
+
+
 def test_the_pipe_sends_every_frame_in_order(tmp_path):
     frames = [np.full((48, 64, 3), 40 * k, np.uint8) for k in range(6)]
     pipe = export.FFmpegPipe(tmp_path / "x.rgb", [*export._raw_input("rgb24", 64, 48, 24.0), "-f", "rawvideo"])

@@ -283,13 +283,16 @@ class FFmpegPipe:
         self._queue.put(frame)
 
     def _feed(self) -> None:
-        while (frame := self._queue.get()) is not None:
-            if self._failed:
-                continue  # drain, so a sender never blocks on a dead encoder
-            try:
-                self._proc.stdin.write(memoryview(frame).cast("B"))
-            except (BrokenPipeError, OSError, ValueError):
-                self._failed = True
+        while True:
+            frame = self._queue.get()
+            if frame is None:
+                return
+            if not self._failed:  # once failed, drain: a sender never blocks on a dead encoder
+                try:
+                    self._proc.stdin.write(memoryview(frame).cast("B"))
+                except (BrokenPipeError, OSError, ValueError):
+                    self._failed = True
+            del frame
 
     def _drain(self) -> None:
         if self._feeder is not None:
@@ -322,12 +325,26 @@ class FFmpegPipe:
         self._log.close()
 
     def abort(self) -> None:
+        """Kill ffmpeg and let the feeder go, without waiting on anything the shot's thread may hold.
+
+        A signal (SIGTERM in a batch worker, Ctrl-C) can stop the sending thread inside the queue
+        with the queue's lock taken; so the feeder is told to stop only if that lock is free, and
+        is not waited for long (it is a daemon thread, and its writes fail once ffmpeg is gone)."""
         if self._proc.poll() is None:
             self._proc.kill()
-        self._drain()
+        q, feeder = self._queue, self._feeder
+        if q is not None and q.mutex.acquire(blocking=False):
+            q.mutex.release()
+            try:
+                q.put(None, timeout=1.0)
+            except queue.Full:
+                pass
+        if feeder is not None:
+            feeder.join(1.0)
+        self._feeder = None
         try:
             self._proc.stdin.close()
-        except OSError:
+        except (OSError, ValueError):
             pass
         self._proc.wait()
         if not self._log.closed:
