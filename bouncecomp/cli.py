@@ -258,6 +258,7 @@ def render_cmd(
     with _boundary("nothing was written"):
         from .export import check_exports, check_output_root, write_shot
         from .pipeline import compose, render_frames
+        from .cache import cached_arrays
         from .image import photo_pixels
         from .render.process import start as start_renderer
 
@@ -272,8 +273,9 @@ def render_cmd(
         if not (quiet or as_json):
             err.print(f"[bold]bouncecomp[/] {photo}")
         # The renderer gets ready (imports, GL, textures) in a process of its own while the scene is built.
-        renderer = (start_renderer(cfg.ball, cfg.render.platform, cache=shot["cache"] is not False,
-                                   pixels=photo_pixels(photo)) if _AS_COMMAND["on"] else None)
+        renderer = (start_renderer(cfg.ball, cfg.render.platform, pixels=photo_pixels(photo),
+                                   store=cached_arrays if shot["cache"] is not False else None)
+                    if _AS_COMMAND["on"] else None)
         try:
             folders = []
             for k, vcfg in enumerate(variant_configs(cfg, shot["variants"]), start=1):

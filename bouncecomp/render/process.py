@@ -39,7 +39,7 @@ class RenderFailed(Exception):
     """The render process could not give a frame; the caller renders it itself."""
 
 
-def _serve(conn, ball, platform: str, cache: bool) -> None:
+def _serve(conn, ball, platform: str, store) -> None:
     """The render process: get ready (imports, GL, shaders, textures), then answer the main process."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the main process's to handle
     devnull = os.open(os.devnull, os.O_WRONLY)  # GL and driver chatter stay out of the user's terminal
@@ -49,10 +49,7 @@ def _serve(conn, ball, platform: str, cache: bool) -> None:
         from .ball import mesh_scene_depth, render_frame, warm_up
         from .textures import ball_texture
 
-        if cache:
-            from ..cache import cached_arrays
-
-            ball_texture(ball, store=cached_arrays)
+        ball_texture(ball, store=store)
         warm_up(ball, platform)
     except BaseException as exc:  # noqa: BLE001 - whatever it is, the main process renders instead
         conn.send(("failed", f"{type(exc).__name__}: {exc}"))
@@ -87,14 +84,16 @@ def _serve(conn, ball, platform: str, cache: bool) -> None:
 class RenderProcess:
     """A render process for the shots of one command; ``close`` (or leaving ``with``) stops it.
 
-    ball, platform and cache: what it prepares while the scene is built (the
-    ball's textures, from the scene cache when ``cache``; the GL platform).
+    ball, platform and store: what it prepares while the scene is built (the
+    ball's textures, kept in and read from ``store`` when one is given, as
+    ``textures.ball_texture`` takes it: the scene cache's ``cached_arrays``, a
+    module-level function, so it crosses to the process by name; the GL platform).
     """
 
-    def __init__(self, ball, platform: str = "auto", cache: bool = True):
+    def __init__(self, ball, platform: str = "auto", store=None):
         ctx = multiprocessing.get_context("spawn")  # never fork: a forked GL context is undefined behaviour
         self._conn, child = ctx.Pipe()
-        self._proc = ctx.Process(target=_serve, args=(child, ball, platform, cache), name="bouncecomp-render",
+        self._proc = ctx.Process(target=_serve, args=(child, ball, platform, store), name="bouncecomp-render",
                                  daemon=True)
         self._proc.start()
         child.close()
@@ -210,8 +209,7 @@ the frames' compositing, files and video take most of the shot, the render proce
 measurable (paired A/B 1.05, 0.89-1.11) and held about 300 MiB more."""
 
 
-def start(ball, platform: str = "auto", cache: bool = True, pixels: Optional[int] = None
-          ) -> Optional[RenderProcess]:
+def start(ball, platform: str = "auto", store=None, pixels: Optional[int] = None) -> Optional[RenderProcess]:
     """A RenderProcess, or None where it would not help or cannot start (the shot then renders in this process).
 
     None when the photo has more than MAX_PIXELS ``pixels`` (or they are unknown), when this process
@@ -223,7 +221,7 @@ def start(ball, platform: str = "auto", cache: bool = True, pixels: Optional[int
     if "pyrender" in sys.modules or os.environ.get("BOUNCECOMP_RENDER_PROCESS", "").strip() == "0":
         return None
     try:
-        return RenderProcess(ball, platform, cache)
+        return RenderProcess(ball, platform, store)
     except (OSError, RuntimeError, ValueError) as exc:
         log.debug("no render process (%s); rendering in this process", exc)
         return None
