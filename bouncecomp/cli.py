@@ -272,10 +272,11 @@ def render_cmd(
 
         if not (quiet or as_json):
             err.print(f"[bold]bouncecomp[/] {photo}")
-        # The renderer gets ready (imports, GL, textures) in a process of its own while the scene is built.
+        # The renderer gets ready (imports, GL, textures) in a process of its own while the scene is built;
+        # not for --preview, whose scene is built sooner than a render process is ready (measured no faster).
         renderer = (start_renderer(cfg.ball, cfg.render.platform, pixels=photo_pixels(photo),
                                    store=cached_arrays if shot["cache"] is not False else None)
-                    if _AS_COMMAND["on"] else None)
+                    if _AS_COMMAND["on"] and not cfg.export.preview else None)
         try:
             folders = []
             for k, vcfg in enumerate(variant_configs(cfg, shot["variants"]), start=1):

@@ -54,7 +54,8 @@ def test_the_command_renders_in_its_own_process_and_writes_the_same_bytes(tmp_pa
     photo = room_photo(tmp_path / "room.png")
     there = _command(tmp_path, tmp_path / "a", str(photo), *FAST, *extra, process=True)
     here = _command(tmp_path, tmp_path / "b", str(photo), *FAST, *extra, process=False)
-    assert there == {"code": 0, "pyrender_here": False}  # every frame came from the render process
+    # Every frame came from the render process; a --preview starts none (its scene is ready sooner than one).
+    assert there == {"code": 0, "pyrender_here": "--preview" in extra}
     assert here == {"code": 0, "pyrender_here": True}
     a, b = _tree(tmp_path / "a"), _tree(tmp_path / "b")
     assert len(a) >= (2 if "--preview" in extra else 10) and a == b
@@ -90,6 +91,21 @@ def test_a_render_process_gives_the_frames_of_this_process(scene, tmp_path):
     with RenderProcess(load_ball("tennis")) as r:
         assert _written(scene, tmp_path, r) == scene[2]
         assert r.alive
+
+
+def test_a_render_process_renders_a_preview_as_this_process_does(scene, tmp_path):
+    from dataclasses import replace
+
+    photo, cfg, _ = scene
+    cfg = replace(cfg, export=replace(cfg.export, preview=True))
+    trees = []
+    for k, renderer in enumerate([None, RenderProcess(load_ball("tennis"))]):
+        shot = compose(photo, cfg, render=False)
+        trees.append(_tree(write_shot(shot, tmp_path / str(k), frames=render_frames(shot, renderer=renderer))))
+        if renderer is not None:
+            assert renderer.alive
+            renderer.close()
+    assert len(trees[0]) >= 2 and trees[1] == trees[0]
 
 
 def test_a_render_process_that_cannot_start_leaves_the_frames_to_this_process(scene, tmp_path):
