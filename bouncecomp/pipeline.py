@@ -427,7 +427,8 @@ def render_frames(shot: Shot, *, on_stage: Optional[StageCallback] = None, rende
     all before the first index is yielded.
 
     renderer: a ``render.process.RenderProcess`` to render in (started before the scene was built, so
-    its imports, GL context and textures are ready); the frames it cannot give are rendered here.
+    its imports, GL context and textures are ready); the frames it cannot give are rendered here, and
+    so is a preview.
     """
     from .render.ball import render_frame
     from .render.lighting import estimate_rig
@@ -437,7 +438,7 @@ def render_frames(shot: Shot, *, on_stage: Optional[StageCallback] = None, rende
 
     t0 = time.perf_counter()
     cfg, frames, geo, final = shot.config, shot.frames, shot.geometry, shot.trajectory
-    remote = renderer if renderer is not None and renderer.alive else None
+    remote = renderer if renderer is not None and renderer.alive and not cfg.export.preview else None
 
     def draw_texture():
         # The ball's maps, drawn now (render_frame reuses them); a shot that uses the cache keeps them there.
@@ -462,7 +463,7 @@ def render_frames(shot: Shot, *, on_stage: Optional[StageCallback] = None, rende
     scene = _scene_depth(shot)
     mesh = (geo.vertices, geo.faces)
 
-    def local(i: int):
+    def render(i: int):
         return render_frame(shot.intrinsics, positions[i], orientations[i], cfg.ball, mesh, rs,
                             lights=shot.lighting, scene_depth=scene)
 
@@ -478,32 +479,22 @@ def render_frames(shot: Shot, *, on_stage: Optional[StageCallback] = None, rende
             draw_texture()
             return None
 
-    def bind(r) -> None:
-        r.bind(shot.intrinsics, positions, orientations, cfg.ball, mesh, rs, shot.lighting, scene)
-
     if cfg.export.preview:
         if scene is None:  # occlusion by the mesh: the depth image render_frame would make of it, made once
             from .render.ball import mesh_scene_depth
 
-            scene = remote_call(lambda r: r.scene_depth(shot.intrinsics, mesh, rs.platform))
-            if scene is None:
-                scene = mesh_scene_depth(shot.intrinsics, mesh, rs.platform)
-        remote_call(bind)
-
-        def render(i: int):
-            got = remote_call(lambda r: r.request([i]) or r.next_frame(i))
-            return got if got is not None else local(i)
-
+            scene = mesh_scene_depth(shot.intrinsics, mesh, rs.platform)
         _render_strobe_frames(shot, positions, scene, render)
         _rendered(shot, time.perf_counter() - t0, on_stage)
         yield from range(len(frames))
         return
-    remote_call(lambda r: bind(r) or r.request(range(len(frames))))
+    remote_call(lambda r: r.render(shot.intrinsics, positions, orientations, cfg.ball, mesh, rs, shot.lighting,
+                                   scene, len(frames)))
     spent = time.perf_counter() - t0
     for i in range(len(frames)):
         t0 = time.perf_counter()
         got = remote_call(lambda r: r.next_frame(i))
-        ball, shadow = got if got is not None else local(i)
+        ball, shadow = got if got is not None else render(i)
         shot.ball.append(ball)
         shot.shadow.append(shadow)
         spent += time.perf_counter() - t0

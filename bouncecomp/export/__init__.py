@@ -275,7 +275,7 @@ class FFmpegPipe:
         if frame.dtype == np.uint16:
             frame = frame.astype("<u2", copy=False)  # the *le pixel formats
         if self._failed:
-            raise self._finish_failed()
+            raise self._finish()
         if self._queue is None:
             self._queue = queue.Queue(max(1, self.QUEUE_BYTES // max(1, frame.nbytes)))
             self._feeder = threading.Thread(target=self._feed, name="bouncecomp-ffmpeg", daemon=True)
@@ -300,29 +300,22 @@ class FFmpegPipe:
             self._feeder.join()
             self._feeder = None
 
-    def _finish_failed(self) -> ShotError:
-        """The error of an ffmpeg that stopped reading: its exit status and the end of its log."""
+    def _finish(self) -> ShotError | None:
+        """Let ffmpeg finish what it was sent; its error (exit status and the end of its log) if it failed."""
         self._drain()
         try:
             self._proc.stdin.close()
         except OSError:
             pass
-        self._proc.wait()
-        error = self._error()
+        failed = self._proc.wait() != 0 or self._failed
+        error = self._error() if failed else None
         self._log.close()
         return error
 
     def close(self) -> None:
-        self._drain()
-        if self._failed:
-            raise self._finish_failed()
-        try:
-            self._proc.stdin.close()
-        except OSError:
-            pass
-        if self._proc.wait() != 0:
-            raise self._error()
-        self._log.close()
+        error = self._finish()
+        if error is not None:
+            raise error
 
     def abort(self) -> None:
         """Kill ffmpeg and let the feeder go, without waiting on anything the shot's thread may hold.

@@ -13,7 +13,8 @@ It is a convenience, never a second path to a different result: when it cannot
 start, fails, dies or stops answering, the main process renders the frames it
 has not had in its own process, as it would have without it (and raises
 whatever that raises). Plain data crosses the pipe: intrinsics, states,
-settings, the scene's depth or mesh, and the crops that come back.
+settings, the scene's depth or mesh, and the crops that come back. A
+``--preview`` renders its few frames in the main process.
 """
 from __future__ import annotations
 
@@ -46,7 +47,7 @@ def _serve(conn, ball, platform: str, store) -> None:
     os.dup2(devnull, 1)
     os.dup2(devnull, 2)
     try:
-        from .ball import mesh_scene_depth, render_frame, warm_up
+        from .ball import render_frame, warm_up
         from .textures import ball_texture
 
         ball_texture(ball, store=store)
@@ -55,27 +56,19 @@ def _serve(conn, ball, platform: str, store) -> None:
         conn.send(("failed", f"{type(exc).__name__}: {exc}"))
         return
     conn.send(("ready", None))
-    job = None
     while True:
         try:
-            msg = conn.recv()
+            job = conn.recv()
         except (EOFError, OSError):
             return
-        if msg is None:
+        if job is None:
             return
-        kind, body = msg
         try:
-            if kind == "job":
-                job = body
-            elif kind == "frames":
-                K, positions, orientations, ball, mesh, rs, lights, scene = job
-                for i in body:
-                    crop, matte = render_frame(K, positions[i], orientations[i], ball, mesh, rs, lights=lights,
-                                               scene_depth=scene)
-                    conn.send(("frame", (i, crop, matte)))
-            elif kind == "scene_depth":
-                K, mesh, platform = body
-                conn.send(("scene_depth", mesh_scene_depth(K, mesh, platform)))
+            K, positions, orientations, ball, mesh, rs, lights, scene, count = job
+            for i in range(count):
+                crop, matte = render_frame(K, positions[i], orientations[i], ball, mesh, rs, lights=lights,
+                                           scene_depth=scene)
+                conn.send(("frame", (i, crop, matte)))
         except BaseException as exc:  # noqa: BLE001
             conn.send(("failed", f"{type(exc).__name__}: {exc}"))
             return
@@ -99,7 +92,7 @@ class RenderProcess:
         child.close()
         self._ready = False
         self._alive = True
-        self._pending: list[int] = []
+        self._next = self._count = 0  # the frame next_frame takes next, of how many asked for
 
     @property
     def alive(self) -> bool:
@@ -145,38 +138,28 @@ class RenderProcess:
             self._stop()
             raise RenderFailed(f"it stopped ({type(exc).__name__})") from None
 
-    def bind(self, K, positions: np.ndarray, orientations: np.ndarray, ball, mesh, rs, lights, scene) -> None:
-        """The frame-independent part of a shot's render: every frame after this is of that shot."""
-        if self._pending:  # a shot before left frames in the pipe (it failed midway): start afresh here
+    def render(self, K, positions: np.ndarray, orientations: np.ndarray, ball, mesh, rs, lights, scene,
+               count: int) -> None:
+        """Ask for frames 0 .. count - 1 of one shot (``ball.render_frame``'s arguments but the frame's states,
+        sent once); ``next_frame`` takes them in turn as they come."""
+        if self._next < self._count:  # a shot before left frames in the pipe (it failed midway)
             self._stop()
             raise RenderFailed("a shot before did not take all its frames")
         if not self._ready:  # a large message is sent only to a process that reads
             self._receive("ready")
-        self._send(("job", (K, positions, orientations, ball, mesh, rs, lights, scene)))
-
-    def request(self, indices) -> None:
-        """Ask for these frames, rendered in this order; ``next_frame`` takes them as they come."""
-        indices = [int(i) for i in indices]
-        self._send(("frames", indices))
-        self._pending += indices
+        self._send((K, positions, orientations, ball, mesh, rs, lights, scene, int(count)))
+        self._next, self._count = 0, int(count)
 
     def next_frame(self, i: int):
-        """(BallCrop, ShadowCrop) of frame ``i``, the next one requested; RenderFailed if it cannot be had."""
-        if not self._pending or self._pending[0] != i:
-            raise RenderFailed(f"frame {i} was not the next one asked for")
+        """(BallCrop, ShadowCrop) of frame ``i``, the next one asked for; RenderFailed if it cannot be had."""
+        if i != self._next or i >= self._count:
+            raise RenderFailed(f"frame {i} is not the next one asked for")
         got, crop, matte = self._receive("frame")
-        self._pending.pop(0)
         if got != i:
             self._stop()
             raise RenderFailed(f"sent frame {got} for {i}")
+        self._next += 1
         return crop, matte
-
-    def scene_depth(self, K, mesh, platform: str):
-        """``ball.mesh_scene_depth`` made in the render process."""
-        if not self._ready:
-            self._receive("ready")
-        self._send(("scene_depth", (K, mesh, platform)))
-        return self._receive("scene_depth")
 
     def _stop(self) -> None:
         self._alive = False
@@ -188,7 +171,7 @@ class RenderProcess:
     def close(self) -> None:
         if not self._alive:
             return
-        if self._pending:  # it is still rendering frames no one will take (a failed shot, Ctrl-C)
+        if self._next < self._count:  # it is still rendering frames no one will take (a failed shot, Ctrl-C)
             self._stop()
             return
         self._alive = False
