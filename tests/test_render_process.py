@@ -93,7 +93,8 @@ def test_a_render_process_gives_the_frames_of_this_process(scene, tmp_path):
         assert r.alive
 
 
-def test_a_render_process_renders_a_preview_as_this_process_does(scene, tmp_path):
+def test_a_preview_given_a_render_process_writes_the_files_of_this_process(scene, tmp_path):
+    # A preview renders its few frames in the main process whatever it is given; the process stays up.
     from dataclasses import replace
 
     photo, cfg, _ = scene
