@@ -268,6 +268,9 @@ class GeometrySettings:
     """Triangle budget of the scene mesh; the grid is decimated to stay under it."""
     discontinuity: float = 0.12
     """Cut a triangle whose depth span exceeds this fraction of its nearest depth."""
+    fill_behind: bool = True
+    """Close the surface an occluder hides with a sheet behind it (``geometry.fill_behind_occluders``);
+    False leaves the hole the occluder's outline cuts into the wall or floor behind it."""
     max_depth: float = 30.0
     """Depth beyond this (metres) is treated as no surface."""
     scale: str = "blend"

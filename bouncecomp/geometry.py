@@ -107,6 +107,12 @@ def grid_mesh(z: np.ndarray, valid: np.ndarray, K: Intrinsics, settings: Geometr
     ``settings.discontinuity`` times its nearest depth: such a triangle spans an
     occlusion edge (a chair in front of a wall), and keeping it would put a
     curtain into the scene for the ball to hit.
+
+    With ``settings.fill_behind`` the surface an occluder hides is closed behind
+    it (``fill_behind_occluders``): a second sheet of triangles at the farther
+    side's depth, so that a wall has no hole the shape of the pole in front of
+    it for a ball to leave the room through. Seen from the camera that sheet is
+    behind the occluder, apart from the one cell wide seam at the edge.
     """
     H, W = z.shape
     s = grid_stride(W, H, settings.max_triangles)
@@ -116,22 +122,92 @@ def grid_mesh(z: np.ndarray, valid: np.ndarray, K: Intrinsics, settings: Geometr
     ok = valid[np.ix_(rows, cols)] & np.isfinite(zs) & (zs > 0) & (zs < settings.max_depth)
     R, C = len(rows), len(cols)
     uu, vv = np.meshgrid(cols.astype(np.float64), rows.astype(np.float64))
-    verts = unproject(np.stack([uu.ravel(), vv.ravel()], axis=1), zs.ravel(), K)
+    pix = np.stack([uu.ravel(), vv.ravel()], axis=1)
+    verts = unproject(pix, zs.ravel(), K)
     idx = np.arange(R * C).reshape(R, C)
+    tris = _cell_triangles(idx, zs, ok, settings.discontinuity)
+    if settings.fill_behind:
+        fill = fill_behind_occluders(np.where(ok, zs, 0.0), ok, settings.discontinuity)
+        filled = np.isfinite(fill) & (fill < settings.max_depth)
+        if filled.any():
+            verts = np.concatenate([verts, unproject(pix, np.where(filled, fill, 1.0).ravel(), K)])
+            behind = np.where(filled, idx + R * C, idx)
+            sheet = _cell_triangles(behind, np.where(filled, fill, zs), ok | filled, settings.discontinuity)
+            tris = np.concatenate([tris, sheet[(sheet >= R * C).any(axis=1)]])
+    used = np.unique(tris)
+    remap = -np.ones(len(verts), dtype=np.int64)
+    remap[used] = np.arange(len(used))
+    return verts[used], remap[tris].astype(np.int32), s
+
+
+def _cell_triangles(idx: np.ndarray, z: np.ndarray, ok: np.ndarray, discontinuity: float) -> np.ndarray:
+    """(R, C) vertex indices, depths and validity of a grid -> its kept triangles (m, 3)."""
     a, b = idx[:-1, :-1].ravel(), idx[:-1, 1:].ravel()
     c, d = idx[1:, :-1].ravel(), idx[1:, 1:].ravel()
     # Image-space order (a, c, b) is counter-clockwise seen from the camera in a
     # y-down frame, which gives normals pointing back at the camera.
     tris = np.concatenate([np.stack([a, c, b], 1), np.stack([b, c, d], 1)])
-    zt = zs.ravel()[tris]
-    keep = ok.ravel()[tris].all(axis=1)
+    flat = np.arange(idx.size).reshape(idx.shape)
+    fa, fb = flat[:-1, :-1].ravel(), flat[:-1, 1:].ravel()
+    fc, fd = flat[1:, :-1].ravel(), flat[1:, 1:].ravel()
+    at = np.concatenate([np.stack([fa, fc, fb], 1), np.stack([fb, fc, fd], 1)])
+    zt = z.ravel()[at]
+    keep = ok.ravel()[at].all(axis=1)
     zmin = zt.min(axis=1)
-    keep &= (zt.max(axis=1) - zmin) <= settings.discontinuity * np.maximum(zmin, 1e-6)
-    tris = tris[keep]
-    used = np.unique(tris)
-    remap = -np.ones(R * C, dtype=np.int64)
-    remap[used] = np.arange(len(used))
-    return verts[used], remap[tris].astype(np.int32), s
+    keep &= (zt.max(axis=1) - zmin) <= discontinuity * np.maximum(zmin, 1e-6)
+    return tris[keep]
+
+
+def _line_fill(z: np.ndarray, ok: np.ndarray, ratio: float) -> tuple[np.ndarray, np.ndarray]:
+    """One row or column of grid samples -> (fill depth, span) per sample; NaN/inf where none.
+
+    Walking the line, a step to a nearer surface (by more than ``ratio`` of the nearer depth) opens an
+    occluder and a step back to a farther one closes it (nested, as a cup on a table before a wall).
+    Each such pair gives the surface behind it: inverse depth interpolated linearly between its two far
+    samples (exact for a plane, whose inverse depth is affine in the pixel). The innermost pair wins (the
+    table behind the cup, the first surface a ball behind the cup meets). A pair whose surface would
+    pass in front of a sample it hides is dropped.
+    """
+    n = len(z)
+    fill = np.full(n, np.nan)
+    span = np.full(n, np.inf)
+    idx = np.flatnonzero(ok)
+    if len(idx) < 3:
+        return fill, span
+    zk = z[idx]
+    lo = np.minimum(zk[:-1], zk[1:])
+    jump = np.abs(zk[1:] - zk[:-1]) > ratio * lo
+    opened: list[int] = []
+    for j in np.flatnonzero(jump):
+        a, b = idx[j], idx[j + 1]
+        if z[a] > z[b]:
+            opened.append(a)
+        elif opened:
+            start = opened.pop()
+            t = (np.arange(start + 1, b) - start) / (b - start)
+            between = 1.0 / ((1 - t) / z[start] + t / z[b])
+            hidden = ok[start + 1:b]
+            if np.all(z[start + 1:b][hidden] < between[hidden]):
+                free = np.isnan(fill[start + 1:b])
+                fill[start + 1:b][free], span[start + 1:b][free] = between[free], b - start
+    return fill, span
+
+
+def fill_behind_occluders(z: np.ndarray, ok: np.ndarray, ratio: float) -> np.ndarray:
+    """(R, C) grid depth -> the depth of the surface hidden behind its occluders, NaN where none.
+
+    Each row and each column is filled on its own (``_line_fill``); a sample filled both ways takes the
+    fill of the shorter span (the nearer known surface on either side).
+    """
+    fill = np.full(z.shape, np.nan)
+    best = np.full(z.shape, np.inf)
+    for r in range(z.shape[0]):
+        fill[r], best[r] = _line_fill(z[r], ok[r], ratio)
+    for c in range(z.shape[1]):
+        f, s = _line_fill(z[:, c], ok[:, c], ratio)
+        better = s < best[:, c]
+        fill[better, c], best[better, c] = f[better], s[better]
+    return fill
 
 
 def gravity_from_pitch(pitch_deg: float, g: float = 9.81) -> np.ndarray:

@@ -58,6 +58,10 @@ class Launch:
     """(3,) rad/s."""
     notes: tuple[str, ...] = ()
     """Warnings raised while resolving (ball moved out of geometry, ...)."""
+    continued: bool = False
+    """A state the ball reached (a simulation continued from it), not a start someone picked: it may be
+    hidden behind a nearer object (between a pole and the wall closed behind it), so only an overlap
+    with the scene moves it."""
 
 
 # The default start puts the ball's landing spot at most this far down the frame.
@@ -218,11 +222,15 @@ class World:
 
 
 def place_ball(world: World, body: int, launch: Launch, radius: float) -> Launch:
-    """Move a ball that starts inside or behind geometry towards the camera along its ray."""
+    """Move a ball that starts inside or behind geometry towards the camera along its ray.
+
+    A start picked in the photo that the scene hides is taken to be inside it (a depth given too far);
+    a continued state (``launch.continued``) is where the ball is, and only leaves an overlap.
+    """
     notes = list(launch.notes)
     p = launch.position.copy()
     ray = p / np.linalg.norm(p)
-    frac = world.blocked(np.zeros(3), p + ray * radius)
+    frac = None if launch.continued else world.blocked(np.zeros(3), p + ray * radius)
     if frac is not None:
         dist = frac * (np.linalg.norm(p) + radius) - 1.5 * radius
         if dist <= radius:
@@ -241,7 +249,7 @@ def place_ball(world: World, body: int, launch: Launch, radius: float) -> Launch
         notes.append(f"the ball started inside the scene; moved {moved:.3f} m towards the camera")
     for n in notes[len(launch.notes):]:
         log.warning(n)
-    return Launch(p, launch.velocity, launch.spin, tuple(notes))
+    return Launch(p, launch.velocity, launch.spin, tuple(notes), launch.continued)
 
 
 def simulate(geo: SceneGeometry, ball: Ball, surface: Surface, launch: Launch,

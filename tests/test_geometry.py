@@ -102,3 +102,106 @@ def test_closest_points_are_exact_against_a_dense_sampling_and_trimesh():
         a, b, cc = V[F[face]]
         w = np.linalg.lstsq(np.stack([b - a, cc - a], 1), p_c - a, rcond=None)[0]
         assert w.min() > -1e-9 and w.sum() < 1 + 1e-9
+
+
+def _wall_and_pole(K, wall=3.0, pole=2.0, columns=(150, 171)):
+    """A level camera 1.5 m above a floor that ends at a wall ``wall`` m away, a pole ``pole`` m away
+    standing on the floor in the given pixel columns (its front face, fronto-parallel)."""
+    z = plane_depth(K, (0.0, -1.0, 0.0), 1.5, far=wall).astype(np.float64)
+    z[:, columns[0]:columns[1]] = np.minimum(z[:, columns[0]:columns[1]], pole)
+    return z.astype(np.float32)
+
+
+def _nearest_distance(verts, faces, points):
+    from bouncecomp.geometry import closest_points
+
+    return closest_points(verts, faces, points)[1]
+
+
+def test_the_wall_behind_a_pole_is_closed_and_only_without_the_fill_has_a_hole(small_K):
+    from bouncecomp.camera import unproject
+
+    z = _wall_and_pole(small_K)
+    # Points on the wall straight behind the pole, from its foot to the top of the image.
+    v = np.arange(0, 100, 10.0)
+    behind = unproject(np.stack([np.full_like(v, 160.0), v], 1), np.full(len(v), 3.0), small_K)
+    filled = grid_mesh(z, np.ones_like(z, bool), small_K, GeometrySettings())
+    holed = grid_mesh(z, np.ones_like(z, bool), small_K, GeometrySettings(fill_behind=False))
+    assert _nearest_distance(*filled[:2], behind).max() < 1e-6
+    assert _nearest_distance(*holed[:2], behind).min() > 0.05
+    # The pole itself is untouched: its face is in both meshes, and no triangle crosses the edge.
+    face = unproject(np.array([[160.0, 50.0]]), np.array([2.0]), small_K)
+    assert _nearest_distance(*filled[:2], face)[0] < 1e-6 and _nearest_distance(*holed[:2], face)[0] < 1e-6
+    verts, faces, _ = filled
+    tri_z = verts[faces][:, :, 2]
+    assert (tri_z.max(axis=1) - tri_z.min(axis=1)).max() < 0.12 * 3.0
+
+
+def test_the_fill_is_the_hidden_plane_exactly_and_lies_behind_what_hides_it(small_K):
+    from bouncecomp.geometry import fill_behind_occluders
+
+    # A wall tilted 30 degrees about the vertical axis, and a box in front of part of it.
+    n = np.array([math.sin(math.radians(30)), 0.0, -math.cos(math.radians(30))])
+    z = plane_depth(small_K, n, 4.0, far=30.0).astype(np.float64)
+    box = (slice(80, 160), slice(100, 190))
+    hidden = z[box].copy()
+    z[box] = 0.6 * hidden
+    fill = fill_behind_occluders(z, np.ones(z.shape, bool), 0.12)
+    inside = np.isfinite(fill[box])
+    assert inside.mean() > 0.99
+    assert np.abs(fill[box][inside] - hidden[inside]).max() < 1e-9 * hidden.max()
+    assert np.isnan(fill[:, :90]).all() and np.isnan(fill[:, 200:]).all()
+    assert (fill[np.isfinite(fill)] > z[np.isfinite(fill)]).all()
+
+
+def test_nested_occluders_close_the_nearest_hidden_surface_first():
+    from bouncecomp.geometry import _line_fill
+
+    # A wall at 4 m, a table at 2 m, a cup on it at 1 m, along one row.
+    z = np.array([4, 4, 2, 2, 1, 1, 2, 2, 4, 4], float)
+    fill, _ = _line_fill(z, np.ones(len(z), bool), 0.12)
+    np.testing.assert_allclose(fill[4:6], 2.0)
+    np.testing.assert_allclose(fill[[2, 3, 6, 7]], 4.0)
+    assert np.isnan(fill[[0, 1, 8, 9]]).all()
+    # An occluder open to the end of the line (cut by the image's edge) has nothing to close to.
+    fill, _ = _line_fill(np.array([4, 4, 2, 2, 2], float), np.ones(5, bool), 0.12)
+    assert np.isnan(fill).all()
+
+
+def test_a_ball_thrown_behind_a_pole_bounces_off_the_wall_instead_of_leaving_through_it(small_K):
+    from bouncecomp.config import Ball, PhysicsSettings, Surface
+    from bouncecomp.physics import Launch, simulate
+
+    z = _wall_and_pole(small_K, wall=6.0, pole=4.0)
+    ball = Ball(name="test", radius=0.033, mass=0.057, restitution=0.75, drag_coefficient=0.0)
+    # From between the pole and the wall, 1 m above the floor and beside the pole as the camera sees it,
+    # at the wall straight behind the pole.
+    start = np.array([0.73, 0.5, 5.0])
+    aim = np.array([0.0, 0.5, 6.0]) - start
+    launch = Launch(start, 4.0 * aim / np.linalg.norm(aim), np.zeros(3))
+    far = {}
+    for fill in (True, False):
+        geo = scene_geometry(z, np.ones_like(z, bool), small_K, GeometrySettings(fill_behind=fill),
+                             CameraSettings())
+        traj, _ = simulate(geo, ball, Surface(name="rigid"), launch, PhysicsSettings(duration=1.0))
+        far[fill] = traj.position[:, 2].max()
+    assert far[True] < 6.0
+    assert far[False] > 6.5
+
+
+def test_a_continued_state_behind_a_pole_stays_where_it_is_and_a_picked_start_there_is_brought_forward(small_K):
+    from dataclasses import replace
+
+    from bouncecomp.config import Ball, PhysicsSettings, Surface
+    from bouncecomp.physics import Launch, simulate
+
+    z = _wall_and_pole(small_K, wall=6.0, pole=4.0)
+    geo = scene_geometry(z, np.ones_like(z, bool), small_K, GeometrySettings(), CameraSettings())
+    ball = Ball(name="test", radius=0.033, mass=0.057, restitution=0.75, drag_coefficient=0.0)
+    # Straight behind the pole as the camera sees it, half-way to the wall, at rest.
+    state = Launch(np.array([0.0, 0.5, 5.0]), np.zeros(3), np.zeros(3))
+    settings = PhysicsSettings(duration=0.05)
+    _, picked = simulate(geo, ball, Surface(name="rigid"), state, settings)
+    _, continued = simulate(geo, ball, Surface(name="rigid"), replace(state, continued=True), settings)
+    np.testing.assert_array_equal(continued.position, state.position)
+    assert picked.position[2] < 4.0 and "behind the scene surface" in picked.notes[0]

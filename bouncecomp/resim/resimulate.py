@@ -277,7 +277,7 @@ def concat(a: Trajectory, b: Trajectory) -> Trajectory:
 def continue_launch(traj: Trajectory, spin: np.ndarray):
     """The state at the end of ``traj`` as a Launch (for re-simulating on past 1.5 s)."""
     v = (traj.position[-1] - traj.position[-2]) / (traj.t[-1] - traj.t[-2])
-    return Launch(traj.position[-1].copy(), v, np.asarray(spin, float))
+    return Launch(traj.position[-1].copy(), v, np.asarray(spin, float), continued=True)
 
 
 def resimulate(cfg: ShotConfig, rgb: np.ndarray, Kw: Intrinsics, depth: DepthMap, geo: SceneGeometry,
