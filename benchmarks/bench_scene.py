@@ -24,7 +24,9 @@ Methods: ``learned, before`` is the shot without the photo's lines (--no-calibra
 before the lines); ``learned`` the default now (the lines, scale blend); ``learned, network
 scale`` and ``learned, camera-height`` the other scale rules (1.5 m), each with --resim off;
 ``learned, full`` the default with the full re-simulation (and with the network's scale), and its two
-halves, ``depth`` (H's rescale only) and ``traj`` (G on the plain simulation only); ``prior``
+halves, ``depth`` (H's rescale only) and ``traj`` (G on the plain simulation only); ``learned, holes``
+and ``learned, full, holes`` the scene as it was before the sheet behind occluders
+(``GeometrySettings.fill_behind`` False; the true scene keeps it); ``prior``
 the box layout (with the lines' pitch and roll); ``true depth, lines`` and ``true depth as an
 estimate`` are controls (below METHODS).
 """
@@ -68,6 +70,8 @@ METHODS = {
     "learned, full, network scale": dict(backend="learned", resim="full", scale="network"),
     "learned, depth (H only)": dict(backend="learned", resim="depth"),
     "learned, traj (G only)": dict(backend="learned", resim="traj"),
+    "learned, holes": dict(backend="learned", resim="off", fill_behind=False),
+    "learned, full, holes": dict(backend="learned", resim="full", fill_behind=False),
     "prior": dict(backend="prior", resim="off"),
     "true depth, lines": dict(backend="file", resim="off", true=True),
     "true depth as an estimate": dict(backend="true-as-estimate", resim="off", scale="network", true=True),
@@ -168,7 +172,7 @@ def run_view(tmp: Path, methods: list[str], throws: list[tuple], name, rgb, gt, 
     for method in methods:
         m = METHODS[method]
         cam = replace(base.camera, calibrate=m.get("calibrate", True))
-        geo_s = GeometrySettings(**({"scale": m["scale"]} if "scale" in m else {}))
+        geo_s = GeometrySettings(**{k: m[k] for k in ("scale", "fill_behind") if k in m})
         row = {"l2_3d": [], "landing": []}
         for throw, gt_x, gt_g in refs:
             depth = DepthSettings(backend=m["backend"], path=str(depth_file) if m.get("true") else None)
