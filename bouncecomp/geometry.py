@@ -141,21 +141,19 @@ def grid_mesh(z: np.ndarray, valid: np.ndarray, K: Intrinsics, settings: Geometr
 
 
 def _cell_triangles(idx: np.ndarray, z: np.ndarray, ok: np.ndarray, discontinuity: float) -> np.ndarray:
-    """(R, C) vertex indices, depths and validity of a grid -> its kept triangles (m, 3)."""
-    a, b = idx[:-1, :-1].ravel(), idx[:-1, 1:].ravel()
-    c, d = idx[1:, :-1].ravel(), idx[1:, 1:].ravel()
+    """(R, C) vertex indices, depths and validity of a grid -> the vertex indices (m, 3) of its kept
+    triangles, two per cell."""
+    at = np.arange(idx.size).reshape(idx.shape)
+    a, b = at[:-1, :-1].ravel(), at[:-1, 1:].ravel()
+    c, d = at[1:, :-1].ravel(), at[1:, 1:].ravel()
     # Image-space order (a, c, b) is counter-clockwise seen from the camera in a
     # y-down frame, which gives normals pointing back at the camera.
-    tris = np.concatenate([np.stack([a, c, b], 1), np.stack([b, c, d], 1)])
-    flat = np.arange(idx.size).reshape(idx.shape)
-    fa, fb = flat[:-1, :-1].ravel(), flat[:-1, 1:].ravel()
-    fc, fd = flat[1:, :-1].ravel(), flat[1:, 1:].ravel()
-    at = np.concatenate([np.stack([fa, fc, fb], 1), np.stack([fb, fc, fd], 1)])
-    zt = z.ravel()[at]
-    keep = ok.ravel()[at].all(axis=1)
+    cells = np.concatenate([np.stack([a, c, b], 1), np.stack([b, c, d], 1)])
+    zt = z.ravel()[cells]
+    keep = ok.ravel()[cells].all(axis=1)
     zmin = zt.min(axis=1)
     keep &= (zt.max(axis=1) - zmin) <= discontinuity * np.maximum(zmin, 1e-6)
-    return tris[keep]
+    return idx.ravel()[cells[keep]]
 
 
 def _line_fill(z: np.ndarray, ok: np.ndarray, ratio: float) -> tuple[np.ndarray, np.ndarray]:
