@@ -1,4 +1,5 @@
-"""Depth map -> scene geometry: a grid mesh with discontinuity cuts, the floor plane and gravity.
+"""Depth map -> scene geometry: a grid mesh with discontinuity cuts (closed behind occluders), the floor
+plane and gravity.
 
 All coordinates are camera space (OpenCV), metres.
 """
