@@ -128,12 +128,12 @@ def grid_mesh(z: np.ndarray, valid: np.ndarray, K: Intrinsics, settings: Geometr
     idx = np.arange(R * C).reshape(R, C)
     tris = _cell_triangles(idx, zs, ok, settings.discontinuity)
     if settings.fill_behind:
-        fill = fill_behind_occluders(np.where(ok, zs, 0.0), ok, settings.discontinuity)
+        fill = fill_behind_occluders(np.where(ok, zs, 0.0), ok, settings.discontinuity, rows, cols)
         filled = np.isfinite(fill) & (fill < settings.max_depth)
         if filled.any():
             verts = np.concatenate([verts, unproject(pix, np.where(filled, fill, 1.0).ravel(), K)])
             behind = np.where(filled, idx + R * C, idx)
-            sheet = _cell_triangles(behind, np.where(filled, fill, zs), ok | filled, settings.discontinuity)
+            sheet = _cell_triangles(behind, np.where(filled, fill, zs), ok, settings.discontinuity)
             tris = np.concatenate([tris, sheet[(sheet >= R * C).any(axis=1)]])
     used = np.unique(tris)
     remap = -np.ones(len(verts), dtype=np.int64)
@@ -157,17 +157,22 @@ def _cell_triangles(idx: np.ndarray, z: np.ndarray, ok: np.ndarray, discontinuit
     return idx.ravel()[cells[keep]]
 
 
-def _line_fill(z: np.ndarray, ok: np.ndarray, ratio: float) -> tuple[np.ndarray, np.ndarray]:
-    """One row or column of grid samples -> (fill depth, span) per sample; NaN/inf where none.
+def _line_fill(z: np.ndarray, ok: np.ndarray, ratio: float, at: Optional[np.ndarray] = None
+               ) -> tuple[np.ndarray, np.ndarray]:
+    """One row or column of grid samples (their pixel positions ``at``; default 0, 1, ...) -> (fill depth,
+    span in pixels) per sample; NaN/inf where none.
 
     Walking the line, a step to a nearer surface (by more than ``ratio`` of the nearer depth) opens an
     occluder and a step back to a farther one closes it (nested, as a cup on a table before a wall).
     Each such pair gives the surface behind it: inverse depth interpolated linearly between its two far
     samples (exact for a plane, whose inverse depth is affine in the pixel). The innermost pair wins (the
     table behind the cup, the first surface a ball behind the cup meets). A pair whose surface would
-    pass in front of a sample it hides is dropped.
+    pass in front of a sample it hides is dropped. Only valid samples are filled: an invalid one (sky,
+    a window beyond ``max_depth``, a sensor's hole) has nothing in front of it, so a sheet there would
+    be a surface the camera sees and the photo does not show.
     """
     n = len(z)
+    at = np.arange(n, dtype=np.float64) if at is None else np.asarray(at, dtype=np.float64)
     fill = np.full(n, np.nan)
     span = np.full(n, np.inf)
     idx = np.flatnonzero(ok)
@@ -183,17 +188,19 @@ def _line_fill(z: np.ndarray, ok: np.ndarray, ratio: float) -> tuple[np.ndarray,
             opened.append(a)
         elif opened:
             start = opened.pop()
-            t = (np.arange(start + 1, b) - start) / (b - start)
+            t = (at[start + 1:b] - at[start]) / (at[b] - at[start])
             between = 1.0 / ((1 - t) / z[start] + t / z[b])
             hidden = ok[start + 1:b]
             if np.all(z[start + 1:b][hidden] < between[hidden]):
-                free = np.isnan(fill[start + 1:b])
-                fill[start + 1:b][free], span[start + 1:b][free] = between[free], b - start
+                free = hidden & np.isnan(fill[start + 1:b])
+                fill[start + 1:b][free], span[start + 1:b][free] = between[free], at[b] - at[start]
     return fill, span
 
 
-def fill_behind_occluders(z: np.ndarray, ok: np.ndarray, ratio: float) -> np.ndarray:
-    """(R, C) grid depth -> the depth of the surface hidden behind its occluders, NaN where none.
+def fill_behind_occluders(z: np.ndarray, ok: np.ndarray, ratio: float, rows: Optional[np.ndarray] = None,
+                          cols: Optional[np.ndarray] = None) -> np.ndarray:
+    """(R, C) grid depth (at pixel ``rows`` and ``cols``; default 0, 1, ...) -> the depth of the surface
+    hidden behind its occluders, NaN where none.
 
     Each row and each column is filled on its own (``_line_fill``); a sample filled both ways takes the
     fill of the shorter span (the nearer known surface on either side).
@@ -201,9 +208,9 @@ def fill_behind_occluders(z: np.ndarray, ok: np.ndarray, ratio: float) -> np.nda
     fill = np.full(z.shape, np.nan)
     best = np.full(z.shape, np.inf)
     for r in range(z.shape[0]):
-        fill[r], best[r] = _line_fill(z[r], ok[r], ratio)
+        fill[r], best[r] = _line_fill(z[r], ok[r], ratio, cols)
     for c in range(z.shape[1]):
-        f, s = _line_fill(z[:, c], ok[:, c], ratio)
+        f, s = _line_fill(z[:, c], ok[:, c], ratio, rows)
         better = s < best[:, c]
         fill[better, c], best[better, c] = f[better], s[better]
     return fill
@@ -503,6 +510,36 @@ def scene_geometry(z: np.ndarray, valid: np.ndarray, K: Intrinsics, settings: Ge
         log.info("floor found %.2f m below the camera, tilted %.1f deg from the camera's down axis",
                  floor.offset, math.degrees(math.acos(np.clip(floor.normal @ -np.array([0, 1.0, 0]), -1, 1))))
     return SceneGeometry(verts, faces, gravity, floor, source, stride, z_fixed, tuple(notes))
+
+
+def surface_beyond(vertices: np.ndarray, faces: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """(k,) bool: whether the camera's ray through each of (k, 3) points meets the mesh again beyond it.
+
+    A point behind a nearer surface with another one beyond it lies between the two (behind a pole,
+    in front of the wall closed behind it), not behind the whole scene. Moller-Trumbore against every
+    triangle, a point at a time: made for the few states of a clip that a surface hides.
+    """
+    V = np.asarray(vertices, dtype=np.float64)
+    F = np.asarray(faces)
+    v0 = V[F[:, 0]]
+    e1, e2 = V[F[:, 1]] - v0, V[F[:, 2]] - v0
+    out = np.zeros(len(points), bool)
+    for i, p in enumerate(np.asarray(points, dtype=np.float64)):
+        r = float(np.linalg.norm(p))
+        if r <= 0:
+            continue
+        d = p / r
+        pv = np.cross(d, e2)
+        det = np.einsum("ij,ij->i", e1, pv)
+        ok = np.abs(det) > 1e-12
+        inv = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)
+        tv = -v0  # the ray starts at the camera, the origin
+        a = np.einsum("ij,ij->i", tv, pv) * inv
+        qv = np.cross(tv, e1)
+        b = (qv @ d) * inv
+        t = np.einsum("ij,ij->i", e2, qv) * inv
+        out[i] = bool((ok & (a >= 0) & (b >= 0) & (a + b <= 1) & (t > r)).any())
+    return out
 
 
 def closest_points(vertices: np.ndarray, faces: np.ndarray, points: np.ndarray

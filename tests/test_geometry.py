@@ -205,3 +205,41 @@ def test_a_continued_state_behind_a_pole_stays_where_it_is_and_a_picked_start_th
     _, continued = simulate(geo, ball, Surface(name="rigid"), replace(state, continued=True), settings)
     np.testing.assert_array_equal(continued.position, state.position)
     assert picked.position[2] < 4.0 and "behind the scene surface" in picked.notes[0]
+
+
+def test_what_nothing_hides_is_never_closed_and_a_lamp_in_the_sky_only_gets_a_sheet_behind_itself():
+    from bouncecomp.geometry import _line_fill
+
+    # A building at 10 m, sky (no depth) either side of a lamp post at 2 m, the building again.
+    z = np.array([10, 10, 0, 0, 2, 2, 0, 0, 10, 10], float)
+    ok = z > 0
+    fill, _ = _line_fill(z, ok, 0.12)
+    np.testing.assert_allclose(fill[4:6], 10.0)
+    assert np.isnan(fill[~ok]).all() and np.isnan(fill[[0, 1, 8, 9]]).all()
+
+
+def test_the_fill_is_exact_where_the_last_grid_column_is_nearer_than_a_stride():
+    from bouncecomp.geometry import fill_behind_occluders
+
+    # A wall whose inverse depth is affine in the pixel column, sampled as a grid samples a 1280-wide
+    # photo at stride 7 (the last column, 1279, 2 px after 1277); a pole hides all but the last two.
+    cols = np.unique(np.r_[np.arange(0, 1280, 7), 1279]).astype(float)
+    wall = 1.0 / (0.25 + 0.0004 * cols)
+    z = wall.copy()[None, :].repeat(3, axis=0)
+    z[:, 150:-1] = 0.5 * wall[150:-1]
+    fill = fill_behind_occluders(z, np.ones(z.shape, bool), 0.12, np.arange(3.0), cols)
+    np.testing.assert_allclose(fill[:, 150:-1], np.broadcast_to(wall[150:-1], (3, len(cols) - 151)), rtol=1e-12)
+
+
+def test_the_push_out_leaves_a_state_between_a_pole_and_its_wall_and_brings_one_behind_the_wall_back(small_K):
+    from bouncecomp.geometry import surface_beyond
+    from bouncecomp.resim.resimulate import push_out_of_mesh
+
+    z = _wall_and_pole(small_K, wall=6.0, pole=4.0)
+    geo = scene_geometry(z, np.ones_like(z, bool), small_K, GeometrySettings(), CameraSettings())
+    between, outside = np.array([0.0, 0.5, 4.6]), np.array([0.0, 0.5, 6.5])
+    assert surface_beyond(geo.vertices, geo.faces, np.array([between, outside])).tolist() == [True, False]
+    out, moved = push_out_of_mesh(np.array([between, outside]), geo.vertices, geo.faces, 0.033, geo.floor)
+    np.testing.assert_array_equal(out[0], between)
+    assert moved[0] == 0.0
+    assert abs(out[1][2] - (6.0 - 0.033)) < 0.01

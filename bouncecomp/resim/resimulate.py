@@ -176,12 +176,14 @@ def push_out_of_mesh(pos: np.ndarray, vertices: np.ndarray, faces: np.ndarray, r
     start inside the scene. A state on the far side of its nearest triangle is behind the surface and
     is put in front of it; but when that nearest point lies on an open edge of the mesh (a border of
     the photo, a cut across a depth discontinuity), the state is beside the surface, not behind it:
-    it is moved only if the ball overlaps the edge, and then just away from it, never across.
+    it is moved only if the ball overlaps the edge, and then just away from it, never across. So is a
+    state with another surface beyond it on its camera ray: it lies between the two (behind a pole, in
+    front of the wall closed behind it), free space as the physics has it, not behind the scene.
 
     (n, 3) positions in camera metres -> the corrected (n, 3) positions and the (n,) distance each
     was moved (metres).
     """
-    from ..geometry import closest_points
+    from ..geometry import closest_points, surface_beyond
 
     out = np.array(pos, dtype=np.float64)
     closest, dist, tri = closest_points(vertices, faces, out)
@@ -194,6 +196,9 @@ def push_out_of_mesh(pos: np.ndarray, vertices: np.ndarray, faces: np.ndarray, r
     behind = side < 0
     if behind.any():
         beside[behind] = on_open_edge(faces, np.asarray(faces)[tri[behind]], corners[behind], closest[behind])
+        inner = behind & ~beside
+        if inner.any():
+            beside[inner] = surface_beyond(vertices, faces, out[inner])
     depth = np.where(side >= 0, radius - dist, radius + dist)
     depth[beside] = radius - dist[beside]
     fix = depth > 1e-4
