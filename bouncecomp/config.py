@@ -267,7 +267,7 @@ class GeometrySettings:
     max_triangles: int = 40000
     """Triangle budget of the scene mesh; the grid is decimated to stay under it. The sheet that closes the
     surface behind occluders (``fill_behind``) comes on top: up to two triangles more per cell it closes
-    (on the NYU frames 12-23% of the grid's samples)."""
+    (14-20% more on the Kinect depth of the NYU frames, 0-11% on the learned depth)."""
     discontinuity: float = 0.12
     """Cut a triangle whose depth span exceeds this fraction of its nearest depth."""
     fill_behind: bool = True
