@@ -93,7 +93,8 @@ def test_the_cli_shot_loads_nothing_above_the_stages_and_no_optional_backend(tmp
     """`bouncecomp PHOTO` with the shipped defaults (learned depth, --resim full): after the shot, nothing of
     synth/, evaluate/ or the trainers is loaded, nor Ray or transformers, nor torch: the depth network
     and G and H run in NumPy (depth/infer.py, resim/infer.py). With its render process (the default) the
-    command never imports pyrender itself; with BOUNCECOMP_RENDER_PROCESS=0 it renders in its own."""
+    command never imports pyrender itself; with BOUNCECOMP_RENDER_PROCESS=0 it renders in its own, and
+    pyrender comes without trimesh's package, FreeType or pyglet (render/context.py, workaround 13)."""
     import os
 
     import cv2
@@ -118,7 +119,8 @@ main()
     assert (tmp_path / "out" / "room" / "trajectory.json").is_file()
     assert {"bouncecomp.render.ball", "bouncecomp.resim.resimulate", "bouncecomp.depth.infer"} <= set(loaded)
     assert ("pyrender" in loaded) is not render_process
-    unwanted = ("bouncecomp.synth", "bouncecomp.evaluate", "bouncecomp.training", "ray", "transformers", "torch")
+    unwanted = ("bouncecomp.synth", "bouncecomp.evaluate", "bouncecomp.training", "ray", "transformers", "torch",
+                "trimesh", "freetype", "pyglet")
     assert not [m for m in loaded if m.startswith(unwanted)], loaded
 
 

@@ -271,6 +271,50 @@ def test_platforms_agree(gl):
     assert max(us) - min(us) < 0.2
 
 
+_LEAN_IMPORT_SCRIPT = """
+import json, sys
+from bouncecomp.render import context
+pyrender = context.import_pyrender("auto")
+skipped = sorted(m for m in ("trimesh", "scipy", "freetype", "pyglet") if m not in sys.modules)
+{after}
+"""
+
+_THEN_TRIMESH = """
+import trimesh
+mesh = pyrender.Mesh.from_trimesh(trimesh.creation.icosphere(1))  # pyrender's stand-in hands over the real one
+try:
+    pyrender.Viewer(pyrender.Scene())
+    viewer = "opened"
+except RuntimeError as exc:
+    viewer = str(exc)
+print(json.dumps({"skipped": skipped, "real": sys.modules["trimesh"] is trimesh and hasattr(trimesh, "util"),
+                  "same_class": pyrender.mesh.trimesh.Trimesh is trimesh.Trimesh,
+                  "faces": int(mesh.primitives[0].indices.shape[0]), "viewer": viewer,
+                  "freetype": pyrender.font.freetype.Face.__module__}))
+"""
+
+
+def test_pyrender_comes_without_trimesh_freetype_and_the_viewer_until_they_are_used(gl):
+    """Workaround 13: importing pyrender loads neither trimesh's package (nor SciPy through it), FreeType nor
+    pyglet; an ``import trimesh`` after gets the real package, which pyrender's own uses then share."""
+    proc = subprocess.run([sys.executable, "-c", _LEAN_IMPORT_SCRIPT.format(after=_THEN_TRIMESH)],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    got = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert got["skipped"] == ["freetype", "pyglet", "scipy", "trimesh"]
+    assert got["real"] and got["same_class"] and got["faces"] == 80
+    assert "not loaded" in got["viewer"] and got["freetype"].startswith("freetype")
+
+
+def test_pyrender_after_trimesh_is_pyrender_as_it_comes(gl):
+    """Where trimesh is already loaded, pyrender is imported as it is, on the real package."""
+    script = "import trimesh\n" + _LEAN_IMPORT_SCRIPT.format(
+        after='print(json.dumps({"same": pyrender.mesh.trimesh is trimesh, "viewer": pyrender.Viewer.__module__}))')
+    proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert json.loads(proc.stdout.strip().splitlines()[-1]) == {"same": True, "viewer": "pyrender.viewer"}
+
+
 def test_no_working_platform_is_a_readable_error(monkeypatch):
     monkeypatch.delenv("PYOPENGL_PLATFORM", raising=False)
     monkeypatch.delenv("BOUNCECOMP_GL", raising=False)

@@ -58,6 +58,18 @@ lives here, each with the reason:
     maps in exactly that frame, and the ball's primitive carries no tangents.
     The normal texture is sampled as linear data (only base colour and
     emissive are decoded from sRGB).
+13. **pyrender is imported without trimesh's package and pyglet's viewer.**
+    ``import pyrender`` imports all of trimesh (SciPy's spatial and sparse
+    modules, and more: about 0.8 s of its 1.2-1.4 s on two cores) for one
+    pure-NumPy module, ``trimesh.transformations``, and a few functions a shot
+    never calls (``Mesh.from_trimesh``, ``Scene.bounds``); FreeType, for its
+    text (0.1 s); and its windowed viewer, which imports pyglet (0.1 s).
+    :func:`_import_lean` loads ``trimesh.transformations`` on its own and gives
+    pyrender a stand-in for each of the two packages that imports the real one
+    on first use, then takes the stand-ins out of ``sys.modules``: an ``import
+    trimesh`` anywhere after gets the real package, and pyrender's own uses of
+    either still work. The viewer is replaced by a class that says it is not
+    there (we render offscreen).
 
 The renderer is cached per process and is not thread-safe (a GL context is
 current in one thread); render from one thread.
@@ -67,10 +79,13 @@ from __future__ import annotations
 import atexit
 import ctypes
 import ctypes.util
+import importlib
+import importlib.util
 import json
 import os
 import subprocess
 import sys
+import types
 from importlib import metadata
 from typing import Any
 
@@ -173,10 +188,64 @@ def import_pyrender(setting: str = "auto"):
     if not hasattr(np, "infty"):
         np.infty = np.inf  # workaround 4: pyrender.Mesh.bounds uses np.infty
     try:
-        import pyrender
+        pyrender = _import_lean()
     except Exception as exc:  # noqa: BLE001 - ImportError or a ctypes failure in PyOpenGL's loader: both mean 'fix the install'
         raise BackendUnavailable(f"pyrender on {platform} ({type(exc).__name__}: {exc})", HINTS[platform]) from None
     _state["platform"], _state["pyrender"] = platform, pyrender
+    return pyrender
+
+
+DEFERRED = ("trimesh", "freetype")
+"""Packages pyrender imports at its start and a shot never uses (workaround 13)."""
+
+
+class _Deferred(types.ModuleType):
+    """What pyrender holds as one of DEFERRED (workaround 13): the real package, imported on first use."""
+
+    def __getattr__(self, name: str):
+        real = self.__dict__.get("_real")
+        if real is None:
+            real = sys.modules.get(self.__name__)
+            if real is None or real is self:
+                _drop(self.__name__)
+                real = importlib.import_module(self.__name__)
+            self.__dict__["_real"] = real
+        return getattr(real, name)
+
+
+def _drop(package: str) -> None:
+    """Take ``package`` and its submodules out of ``sys.modules``."""
+    for name in [n for n in sys.modules if n == package or n.startswith(package + ".")]:
+        del sys.modules[name]
+
+
+class _NoViewer:
+    """pyrender's windowed viewer, which bouncecomp does not load (workaround 13)."""
+
+    def __init__(self, *args, **kwargs):
+        raise RuntimeError("pyrender's viewer is not loaded by bouncecomp, which renders offscreen")
+
+
+def _import_lean():
+    """``import pyrender`` without DEFERRED's packages or the viewer (workaround 13), where none is loaded yet."""
+    if "pyrender" in sys.modules or any(name in sys.modules for name in DEFERRED):
+        import pyrender
+        return pyrender
+    stand_ins = {name: _Deferred(name) for name in DEFERRED}
+    spec = importlib.util.find_spec("trimesh")
+    # Where trimesh.transformations, and the two small modules it imports, are found.
+    stand_ins["trimesh"].__path__ = list(spec.submodule_search_locations) if spec is not None else []
+    viewer = types.ModuleType("pyrender.viewer")
+    viewer.Viewer = _NoViewer
+    sys.modules.update(stand_ins)
+    sys.modules.setdefault("pyrender.viewer", viewer)
+    try:
+        import pyrender
+    finally:
+        for name, stand_in in stand_ins.items():
+            if sys.modules.get(name) is stand_in:
+                stand_in.__dict__.pop("__path__", None)
+                _drop(name)
     return pyrender
 
 
