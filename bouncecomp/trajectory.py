@@ -75,8 +75,6 @@ class Trajectory:
 
 def interpolate_positions(t: np.ndarray, x: np.ndarray, contacts: np.ndarray, tq: np.ndarray) -> np.ndarray:
     """(T, 3) samples at times t -> (Q, 3) at tq, cubic inside flight segments, never across a contact."""
-    from scipy.interpolate import PchipInterpolator
-
     t = np.asarray(t, dtype=np.float64)
     out = np.empty((len(tq), 3))
     # Segment boundaries: every contact sample ends one segment and starts the next.
@@ -87,13 +85,58 @@ def interpolate_positions(t: np.ndarray, x: np.ndarray, contacts: np.ndarray, tq
         if not sel.any():
             continue
         if b - a >= 2:
-            out[sel] = PchipInterpolator(t[a:b + 1], x[a:b + 1], axis=0)(tq[sel])
+            out[sel] = pchip(t[a:b + 1], x[a:b + 1], tq[sel])
         else:
             w = ((tq[sel] - lo) / max(hi - lo, 1e-12))[:, None]
             out[sel] = (1 - w) * x[a] + w * x[b]
     if len(t) == 1:
         out[:] = x[0]
     return out
+
+
+def pchip(x: np.ndarray, y: np.ndarray, xq: np.ndarray) -> np.ndarray:
+    """Monotone cubic (PCHIP, Fritsch-Carlson) interpolation of (n, k) samples y at increasing x (n >= 2) to xq.
+
+    The same numbers as SciPy's ``PchipInterpolator(x, y, axis=0)(xq)``, bit for bit (the same
+    slopes, end conditions, polynomial coefficients and evaluation order; a test holds it to SciPy),
+    without importing ``scipy.interpolate``, which takes 0.6 s on two cores: a second throw into a
+    cached scene needs nothing else of SciPy.
+    """
+    x = np.asarray(x, dtype=np.float64)
+    y = np.asarray(y, dtype=np.float64)
+    xq = np.asarray(xq, dtype=np.float64)
+    h = (x[1:] - x[:-1])[:, None]
+    m = (y[1:] - y[:-1]) / h
+    d = np.zeros_like(y)
+    if len(x) == 2:
+        d[0] = d[1] = m[0]
+    else:
+        sm = np.sign(m)
+        flat = (sm[1:] != sm[:-1]) | (m[1:] == 0) | (m[:-1] == 0)
+        w1 = 2 * h[1:] + h[:-1]
+        w2 = h[1:] + 2 * h[:-1]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            harmonic = (w1 / m[:-1] + w2 / m[1:]) / (w1 + w2)
+        inner = d[1:-1]
+        inner[~flat] = 1.0 / harmonic[~flat]
+        d[0] = _pchip_end(h[0], h[1], m[0], m[1])
+        d[-1] = _pchip_end(h[-1], h[-2], m[-1], m[-2])
+    t = (d[:-1] + d[1:] - 2 * m) / h
+    c0, c1, c2, c3 = t / h, (m - d[:-1]) / h - t, d[:-1], y[:-1]
+    i = np.clip(np.searchsorted(x, xq, side="right") - 1, 0, len(x) - 2)
+    s = (xq - x[i])[:, None]
+    s2 = s * s
+    return ((0.0 + c3[i]) + c2[i] * s + c1[i] * s2) + c0[i] * (s2 * s)
+
+
+def _pchip_end(h0, h1, m0, m1) -> np.ndarray:
+    """PCHIP's one-sided three-point slope at an end, kept from overshooting (Moler, pchiptx)."""
+    d = ((2 * h0 + h1) * m0 - h0 * m1) / (h0 + h1)
+    away = np.sign(d) != np.sign(m0)
+    steep = (np.sign(m0) != np.sign(m1)) & (np.abs(d) > 3.0 * np.abs(m0))
+    d[away] = 0.0
+    d[~away & steep] = 3.0 * m0[~away & steep]
+    return d
 
 
 def interpolate_orientations(t: np.ndarray, q: np.ndarray, tq: np.ndarray) -> np.ndarray:

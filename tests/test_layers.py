@@ -127,7 +127,8 @@ main()
 @pytest.mark.skipif(not (weights_available() and models_available()), reason="the shipped networks are not here")
 def test_a_second_throw_into_a_cached_scene_skips_the_depth_network(tmp_path):
     """The scene cache holds the depth and the image encoding, so a second throw into the same photo with
-    the full method never loads the depth network; neither throw imports torch."""
+    the full method never loads the depth network; neither throw imports torch, and the second nothing of
+    SciPy's optimiser, interpolation or spatial modules."""
     import os
 
     import cv2
@@ -156,3 +157,6 @@ main()
     assert "bouncecomp.depth.infer" in first and '"hit"' in out
     assert "bouncecomp.depth.infer" not in second and "bouncecomp.resim.resimulate" in second
     assert "torch" not in first | second
+    # Nor SciPy's heavier parts (0.6 s and more to import): calibration's optimiser is the first throw's,
+    # trajectory.pchip stands in for scipy.interpolate, and the render process draws with trimesh left out.
+    assert not [m for m in second if m.startswith(("scipy.interpolate", "scipy.optimize", "scipy.spatial"))]

@@ -1,7 +1,7 @@
 import numpy as np
 
 from bouncecomp.camera import Intrinsics, project
-from bouncecomp.trajectory import Trajectory, pixel_track
+from bouncecomp.trajectory import Trajectory, pchip, pixel_track
 
 
 def _bounce_traj(hz=20.0):
@@ -63,3 +63,31 @@ def test_pixel_track_matches_project():
     np.testing.assert_allclose(tk["uv"][:2], project(pos[:2], K))
     assert np.isclose(tk["radius_px"][0], K.fx * 0.1 / 2.0)
     assert tk["in_view"].tolist() == [True, True, False, False]
+
+
+def test_pchip_is_scipys_bit_for_bit():
+    """trajectory.pchip replaces SciPy's PchipInterpolator (whose import costs a second throw 0.6 s) and must
+    give the same float64 bits: interior slopes, flat and sign-changing steps, both end rules, two points,
+    and queries on the knots and at the very end."""
+    from scipy.interpolate import PchipInterpolator
+
+    rng = np.random.default_rng(7)
+    cases = 0
+    for k in range(600):
+        n = int(rng.integers(2, 30))
+        x = np.cumsum(rng.uniform(1e-3, 0.1, n)) + rng.uniform(-1, 1)
+        y = rng.normal(size=(n, 3))
+        if k % 3 == 0:
+            y[int(rng.integers(0, n))] = y[0]  # a flat step
+        if k % 5 == 0:
+            y = np.cumsum(np.abs(y), axis=0)  # monotone
+        if k % 7 == 0:
+            y[:, 1] = 0.0  # constant, with zeros
+        if k % 11 == 0:
+            y[:, 2] = np.where(np.arange(n) % 2, 1.0, -1.0)  # a sign change at every knot
+        xq = np.sort(np.r_[rng.uniform(x[0], x[-1], 40), x, x[-1]])
+        want = PchipInterpolator(x, y, axis=0)(xq)
+        got = pchip(x, y, xq)
+        assert got.shape == want.shape and np.array_equal(got.view(np.uint64), want.view(np.uint64)), k
+        cases += n == 2
+    assert cases > 0
