@@ -117,7 +117,7 @@ def photo_pixels(path: str | os.PathLike) -> int | None:
     (``load_photo`` says why)."""
     try:
         with open(path, "rb") as fh:
-            _register_heif()
+            _register_heif_for(fh)
             with Image.open(fh, formats=_PILLOW_FORMATS) as im:
                 return int(im.size[0]) * int(im.size[1])
     except Exception:  # noqa: BLE001 - any failure here is load_photo's to report, with its message
@@ -216,16 +216,25 @@ def _check_file(p: Path, shown: str | os.PathLike) -> None:
 
 @functools.cache
 def _register_heif() -> None:
-    """Pillow's "HEIF" plugin, once a process (imported on the first photo, not with this module).
+    """Pillow's "HEIF" plugin, once a process (imported on the first HEIF file, not with this module).
     pillow-heif applies the file's rotation and mirror itself and leaves EXIF orientation at 1."""
     import pillow_heif
 
     pillow_heif.register_heif_opener()
 
 
+def _register_heif_for(fh) -> None:
+    """The HEIF plugin, where ``fh`` (at its start; left there) is an ISO base media file (an ``ftyp`` box
+    first), the only kind the plugin opens: a JPEG or PNG does not pay its import (0.1 s)."""
+    head = fh.read(12)
+    fh.seek(0)
+    if head[4:8] == b"ftyp":
+        _register_heif()
+
+
 def _open_image(fh, shown) -> Image.Image:
     """Identify the file (header only) as one of the supported formats."""
-    _register_heif()
+    _register_heif_for(fh)
     try:
         return Image.open(fh, formats=_PILLOW_FORMATS)
     except UnidentifiedImageError:

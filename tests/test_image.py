@@ -253,6 +253,27 @@ def test_a_truncated_heic_is_one_clear_error(tmp_path):
         load_photo(head)
 
 
+def test_the_heif_plugin_is_loaded_for_heif_files_only(tmp_path):
+    """A fresh process reading a PNG never imports pillow-heif (0.1 s); one reading a HEIC gets it, and the
+    photo (photo_pixels too), without having registered anything itself."""
+    import json
+    import subprocess
+    import sys
+
+    heic = _heic(tmp_path, "phone.heic", quadrants())
+    png = save(tmp_path, "plain.png", Image.fromarray(quadrants()))
+    probe = ("import json, sys\nfrom bouncecomp.image import load_photo, photo_pixels\n"
+             "n = photo_pixels(sys.argv[1]); shape = list(load_photo(sys.argv[1]).rgb.shape)\n"
+             "print(json.dumps([n, shape, 'pillow_heif' in sys.modules]))")
+    got = {}
+    for name, path in (("png", png), ("heic", heic)):
+        run = subprocess.run([sys.executable, "-c", probe, str(path)], capture_output=True, text=True, timeout=60)
+        assert run.returncode == 0, run.stderr
+        got[name] = json.loads(run.stdout.strip().splitlines()[-1])
+    assert got["png"] == [W * H, [H, W, 3], False]
+    assert got["heic"] == [W * H, [H, W, 3], True]
+
+
 # ---------------------------------------------------------------------------
 # EXIF focal length and intrinsics
 # ---------------------------------------------------------------------------
