@@ -371,10 +371,15 @@ def prores_writer(path: Path, width: int, height: int, fps: float, *, alpha: boo
 class PreviewGif:
     """A small looping GIF of the composite: one ffmpeg run makes a palette of all frames, then dithers them.
 
-    Frames are downscaled as they come and appended to a raw file beside the
-    output, not kept in memory; ``close`` turns that file into the GIF with one
-    256-colour palette computed over all of them, and deletes it.
+    Frames are downscaled as they come, on a thread of their own (OpenCV releases the GIL, so the
+    caller makes the next frame meanwhile; at 1280x720 a frame takes 10 ms, at 4K 40), and appended
+    in order to a raw file beside the output, not kept in memory; ``close`` turns that file into the
+    GIF with one 256-colour palette computed over all of them, and deletes it. A frame given to
+    ``send`` must not be changed afterwards.
     """
+
+    PENDING = 4
+    """Frames at most waiting for the thread (memory: four 4K frames are 100 MB)."""
 
     def __init__(self, path: Path, width: int, height: int, fps: float):
         self.path = Path(path)
@@ -385,21 +390,36 @@ class PreviewGif:
         self._raw_path = self.path.with_name(f".{self.path.name}.rgb")
         self._raw = open(self._raw_path, "wb")
         self._count = 0
+        self._thread = ThreadPoolExecutor(1, thread_name_prefix="bouncecomp-gif")  # one: the frames stay in order
+        self._pending: deque = deque()
 
     def send(self, index: int, rgb: np.ndarray) -> None:
         """Offer frame ``index`` (H, W, 3) uint8; only every ``step``-th is kept."""
         if index % self.step:
             return
+        self._pending.append(self._thread.submit(self._keep, rgb))
+        while len(self._pending) > self.PENDING:
+            self._pending.popleft().result()
+        self._count += 1
+
+    def _keep(self, rgb: np.ndarray) -> None:
         import cv2
 
         small = rgb if rgb.shape[1::-1] == self.size else cv2.resize(rgb, self.size, interpolation=cv2.INTER_AREA)
         self._raw.write(np.ascontiguousarray(small).data)
-        self._count += 1
+
+    def _drain(self) -> None:
+        try:
+            while self._pending:
+                self._pending.popleft().result()
+        finally:
+            self._thread.shutdown(wait=True, cancel_futures=True)
+            self._raw.close()
 
     def close(self) -> None:
-        self._raw.close()
-        src = [*_raw_input("rgb24", *self.size, self.fps)[:-1], str(self._raw_path)]
         try:
+            self._drain()
+            src = [*_raw_input("rgb24", *self.size, self.fps)[:-1], str(self._raw_path)]
             if self._count:
                 # One ffmpeg run: the palette of all frames, then the frames mapped onto it (the same
                 # bytes as making the palette in a run of its own first, one start and one read less).
@@ -411,7 +431,10 @@ class PreviewGif:
             self._raw_path.unlink(missing_ok=True)
 
     def abort(self) -> None:
-        self._raw.close()
+        try:
+            self._drain()
+        except Exception:  # noqa: BLE001 - aborting already: the first failure is the one raised
+            pass
         self._raw_path.unlink(missing_ok=True)
 
     @staticmethod
