@@ -169,21 +169,11 @@ class RenderProcess:
         self._conn.close()
 
     def close(self) -> None:
-        if not self._alive:
-            return
-        if self._next < self._count:  # it is still rendering frames no one will take (a failed shot, Ctrl-C)
+        """Stop the process. It is killed, not asked to exit: by now it holds nothing anyone needs (every
+        frame asked for has come back or will not be taken, and it stored the ball's maps before it said
+        ready), and a clean exit (EGL's teardown, the interpreter's) kept the command waiting 0.3 s."""
+        if self._alive:
             self._stop()
-            return
-        self._alive = False
-        try:
-            self._conn.send(None)
-        except (OSError, ValueError):
-            pass
-        self._proc.join(2)
-        if self._proc.is_alive():
-            self._proc.kill()
-            self._proc.join(5)
-        self._conn.close()
 
 
 MAX_PIXELS = 2_500_000
