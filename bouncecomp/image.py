@@ -117,8 +117,7 @@ def photo_pixels(path: str | os.PathLike) -> int | None:
     (``load_photo`` says why)."""
     try:
         with open(path, "rb") as fh:
-            _register_heif_for(fh)
-            with Image.open(fh, formats=_PILLOW_FORMATS) as im:
+            with Image.open(fh, formats=_formats_for(fh)) as im:
                 return int(im.size[0]) * int(im.size[1])
     except Exception:  # noqa: BLE001 - any failure here is load_photo's to report, with its message
         return None
@@ -223,20 +222,24 @@ def _register_heif() -> None:
     pillow_heif.register_heif_opener()
 
 
-def _register_heif_for(fh) -> None:
-    """The HEIF plugin, where ``fh`` (at its start; left there) is an ISO base media file (an ``ftyp`` box
-    first), the only kind the plugin opens: a JPEG or PNG does not pay its import (0.1 s)."""
+def _formats_for(fh) -> tuple[str, ...]:
+    """The Pillow formats to try on ``fh`` (at its start; left there). The HEIF plugin is registered, and
+    tried, only for an ISO base media file (an ``ftyp`` box first), the only kind it opens: a JPEG or
+    PNG does not pay its import (0.1 s). Without it, "HEIF" is left out of the list, where Pillow would
+    fail on the missing plugin instead of saying that it cannot identify the file."""
     head = fh.read(12)
     fh.seek(0)
     if head[4:8] == b"ftyp":
         _register_heif()
+        return _PILLOW_FORMATS
+    return tuple(f for f in _PILLOW_FORMATS if f != "HEIF")
 
 
 def _open_image(fh, shown) -> Image.Image:
     """Identify the file (header only) as one of the supported formats."""
-    _register_heif_for(fh)
+    formats = _formats_for(fh)
     try:
-        return Image.open(fh, formats=_PILLOW_FORMATS)
+        return Image.open(fh, formats=formats)
     except UnidentifiedImageError:
         fh.seek(0)
         raise InputError(_unidentified_reason(fh.read(16)), path=shown) from None

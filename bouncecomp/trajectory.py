@@ -105,6 +105,12 @@ def pchip(x: np.ndarray, y: np.ndarray, xq: np.ndarray) -> np.ndarray:
     x = np.asarray(x, dtype=np.float64)
     y = np.asarray(y, dtype=np.float64)
     xq = np.asarray(xq, dtype=np.float64)
+    if x.ndim != 1 or y.ndim != 2 or len(x) != len(y) or len(x) < 2:
+        raise ValueError(f"pchip needs x (n,) and y (n, k) with n >= 2, got {x.shape} and {y.shape}")
+    if not (np.isfinite(x).all() and np.isfinite(y).all()):
+        raise ValueError("pchip: x and y must be finite")  # as SciPy refuses them
+    if np.any(x[1:] <= x[:-1]):
+        raise ValueError("pchip: x must be strictly increasing")
     h = (x[1:] - x[:-1])[:, None]
     m = (y[1:] - y[:-1]) / h
     d = np.zeros_like(y)

@@ -262,16 +262,28 @@ def test_the_heif_plugin_is_loaded_for_heif_files_only(tmp_path):
 
     heic = _heic(tmp_path, "phone.heic", quadrants())
     png = save(tmp_path, "plain.png", Image.fromarray(quadrants()))
-    probe = ("import json, sys\nfrom bouncecomp.image import load_photo, photo_pixels\n"
-             "n = photo_pixels(sys.argv[1]); shape = list(load_photo(sys.argv[1]).rgb.shape)\n"
-             "print(json.dumps([n, shape, 'pillow_heif' in sys.modules]))")
+    gif = save(tmp_path, "anim.gif", Image.fromarray(quadrants()))
+    text = tmp_path / "notes.jpg"
+    text.write_text("not a photo at all\n")
+    cut = tmp_path / "cut.png"
+    cut.write_bytes(open(png, "rb").read()[:40])
+    probe = ("import json, sys\nfrom bouncecomp.errors import InputError\n"
+             "from bouncecomp.image import load_photo, photo_pixels\n"
+             "n = photo_pixels(sys.argv[1])\n"
+             "try:\n    got = list(load_photo(sys.argv[1]).rgb.shape)\n"
+             "except InputError as exc:\n    got = str(exc)\n"
+             "print(json.dumps([n, got, 'pillow_heif' in sys.modules]))")
     got = {}
-    for name, path in (("png", png), ("heic", heic)):
+    for name, path in (("png", png), ("heic", heic), ("gif", gif), ("text", text), ("cut", cut)):
         run = subprocess.run([sys.executable, "-c", probe, str(path)], capture_output=True, text=True, timeout=60)
         assert run.returncode == 0, run.stderr
         got[name] = json.loads(run.stdout.strip().splitlines()[-1])
     assert got["png"] == [W * H, [H, W, 3], False]
     assert got["heic"] == [W * H, [H, W, 3], True]
+    # A file that is none of the formats still gets its own reason, in a process that never loaded the plugin.
+    assert got["gif"][2] is False and "GIF is not a supported photo format" in got["gif"][1]
+    assert got["text"][2] is False and "unrecognised file contents" in got["text"][1]
+    assert got["cut"][2] is False and "PNG" in got["cut"][1] and "'HEIF'" not in got["cut"][1]
 
 
 # ---------------------------------------------------------------------------

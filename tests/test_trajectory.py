@@ -1,4 +1,5 @@
 import numpy as np
+import pytest
 
 from bouncecomp.camera import Intrinsics, project
 from bouncecomp.trajectory import Trajectory, pchip, pixel_track
@@ -91,3 +92,12 @@ def test_pchip_is_scipys_bit_for_bit():
         assert got.shape == want.shape and np.array_equal(got.view(np.uint64), want.view(np.uint64)), k
         cases += n == 2
     assert cases > 0
+
+
+def test_pchip_refuses_what_scipy_refuses():
+    x = np.array([0.0, 0.1, 0.2])
+    y = np.zeros((3, 3))
+    for bad_x, bad_y in ((x, np.where(np.eye(3, dtype=bool), np.nan, 0.0)), (np.array([0.0, 0.2, 0.1]), y),
+                         (np.array([0.0, 0.1, 0.1]), y), (x, np.zeros(3)), (x[:1], y[:1])):
+        with pytest.raises(ValueError):
+            pchip(bad_x, bad_y, x)
