@@ -277,6 +277,10 @@ def render_cmd(
         renderer = (start_renderer(cfg.ball, cfg.render.platform, pixels=photo_pixels(photo),
                                    store=cached_arrays if shot["cache"] is not False else None)
                     if _AS_COMMAND["on"] and not cfg.export.preview else None)
+        if renderer is None:  # this process renders: its ball's maps are drawn beside the scene
+            from .render.textures import draw_soon
+
+            draw_soon(cfg.ball, store=cached_arrays if shot["cache"] is not False else None)
         try:
             folders = []
             for k, vcfg in enumerate(variant_configs(cfg, shot["variants"]), start=1):

@@ -325,6 +325,52 @@ def test_every_pattern_has_a_texture(pattern):
         assert 0.005 < _solid_angle_share(second) < 0.9, "the pattern's second colour is drawn"
 
 
+def test_maps_drawn_on_a_thread_are_the_maps_drawn_here_and_drawn_once(monkeypatch):
+    """draw_soon draws a ball's maps on a thread while the scene is built; ball_texture waits for that
+    thread and hands out its maps (the same bytes as drawn on the caller's thread), drawing nothing again."""
+    from bouncecomp.render import textures
+
+    ball = replace(PLAIN, pattern="tennis", color=(0.8, 0.9, 0.2), secondary_color=(0.95, 0.95, 0.95))
+    here = textures._draw("tennis", ball.color, ball.secondary_color, 256)
+    monkeypatch.setattr(textures, "_TEXTURES", {})
+    calls = []
+    real = textures._draw
+
+    def counted(*args):
+        calls.append(args)
+        time.sleep(0.2)  # still drawing when ball_texture asks
+        return real(*args)
+
+    monkeypatch.setattr(textures, "_draw", counted)
+    textures.draw_soon(ball, 256)
+    textures.draw_soon(ball, 256)  # a second call while it draws starts nothing
+    tex = textures.ball_texture(ball, 256)
+    assert len(calls) == 1 and not textures._DRAWING
+    assert np.array_equal(tex.albedo, here["albedo"]) and tex.normal is None
+    textures.draw_soon(ball, 256)  # drawn already: nothing to start
+    assert not textures._DRAWING and len(calls) == 1
+
+
+def test_a_thread_that_fails_to_draw_leaves_the_drawing_to_the_caller(monkeypatch):
+    from bouncecomp.render import textures
+
+    ball = replace(PLAIN, pattern="stripes", color=(0.1, 0.2, 0.8), secondary_color=(0.9, 0.9, 0.9))
+    monkeypatch.setattr(textures, "_TEXTURES", {})
+    real = textures._draw
+    failures = []
+
+    def fails_once(*args):
+        if not failures:
+            failures.append(args)
+            raise MemoryError("no room for the maps")
+        return real(*args)
+
+    monkeypatch.setattr(textures, "_draw", fails_once)
+    textures.draw_soon(ball, 128)
+    tex = textures.ball_texture(ball, 128)  # the thread failed: drawn again here, and it works this time
+    assert failures and tex.albedo.shape == (64, 128, 3)
+
+
 @pytest.mark.parametrize("within", [0.05, 0.22, 1.0])
 def test_the_blockwise_nearest_point_search_answers_each_texel_as_alone(within):
     """_nearest tests a texel grid a block at a time first; every texel must get what a plain

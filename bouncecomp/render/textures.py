@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import functools
 import math
+import threading
 from dataclasses import dataclass
 
 import numpy as np
@@ -436,6 +437,10 @@ def ball_texture(ball: Ball, width: int = TEXTURE_WIDTH, *, store=None) -> BallT
     if ball.pattern not in _PATTERN_FUNCS:
         raise ValueError(f"unknown ball pattern {ball.pattern!r} (known: {', '.join(PATTERNS)})")
     key = (ball.pattern, tuple(ball.color), tuple(ball.secondary_color), int(width))
+    drawing = _DRAWING.get(key)
+    if drawing is not None and drawing is not threading.current_thread():
+        drawing.join()  # draw_soon's thread: its maps, or (if it failed) drawn again here, raising here
+        _DRAWING.pop(key, None)
     texture = _TEXTURES.get(key)
     if texture is None:
         parts = {"pattern": key[0], "color": list(key[1]), "secondary": list(key[2]), "width": key[3]}
@@ -447,3 +452,27 @@ def ball_texture(ball: Ball, width: int = TEXTURE_WIDTH, *, store=None) -> BallT
             _TEXTURES.pop(next(iter(_TEXTURES)))
         _TEXTURES[key] = texture
     return texture
+
+
+_DRAWING: dict[tuple, threading.Thread] = {}
+
+
+def draw_soon(ball: Ball, width: int = TEXTURE_WIDTH, *, store=None) -> None:
+    """Start drawing ``ball``'s maps on a thread of their own, for a shot that renders in this process:
+    NumPy and the k-d tree's query release the GIL for most of the half second, so the maps are drawn
+    while the scene is built. ``ball_texture`` then waits for them. SciPy's k-d tree is imported here,
+    on the calling thread: imports on two threads at once can deadlock in the loader."""
+    key = (ball.pattern, tuple(ball.color), tuple(ball.secondary_color), int(width))
+    if key in _TEXTURES or key in _DRAWING or ball.pattern not in _PATTERN_FUNCS:
+        return
+    from scipy.spatial import cKDTree  # noqa: F401 - see above
+
+    def draw() -> None:
+        try:
+            ball_texture(ball, width, store=store)
+        except BaseException:  # noqa: BLE001 - ball_texture, asked again for the frames, raises it there
+            pass
+
+    thread = threading.Thread(target=draw, name="bouncecomp-texture", daemon=True)
+    _DRAWING[key] = thread
+    thread.start()
