@@ -460,12 +460,16 @@ _DRAWING: dict[tuple, threading.Thread] = {}
 def draw_soon(ball: Ball, width: int = TEXTURE_WIDTH, *, store=None) -> None:
     """Start drawing ``ball``'s maps on a thread of their own, for a shot that renders in this process:
     NumPy and the k-d tree's query release the GIL for most of the half second, so the maps are drawn
-    while the scene is built. ``ball_texture`` then waits for them. SciPy's k-d tree is imported here,
-    on the calling thread: imports on two threads at once can deadlock in the loader."""
+    while the scene is built. ``ball_texture`` then waits for them. What the drawing imports on first
+    use (NumPy's random module, SciPy's k-d tree, the cache's writer) is imported here, on the calling
+    thread: imports on two threads at once can deadlock in the loader."""
     key = (ball.pattern, tuple(ball.color), tuple(ball.secondary_color), int(width))
     if key in _TEXTURES or key in _DRAWING or ball.pattern not in _PATTERN_FUNCS:
         return
-    from scipy.spatial import cKDTree  # noqa: F401 - see above
+    import numpy.random  # noqa: F401 - see above
+    from scipy.spatial import cKDTree  # noqa: F401
+
+    from .. import errors, workers  # noqa: F401 - cache.cached_arrays imports them on first use
 
     def draw() -> None:
         try:
