@@ -342,10 +342,23 @@ def test_maps_drawn_on_a_thread_are_the_maps_drawn_here_and_drawn_once(monkeypat
         return real(*args)
 
     monkeypatch.setattr(textures, "_draw", counted)
+    import sys
+    import threading
+
+    loaded_at_start = {}
+
+    class Watched(threading.Thread):
+        def start(self):
+            loaded_at_start["modules"] = set(sys.modules)
+            super().start()
+
+    monkeypatch.setattr(textures.threading, "Thread", Watched)
     textures.draw_soon(ball, 256)
     textures.draw_soon(ball, 256)  # a second call while it draws starts nothing
     tex = textures.ball_texture(ball, 256)
     assert len(calls) == 1 and not textures._DRAWING
+    # Imports on two threads at once can deadlock: the thread imports nothing of its own.
+    assert set(sys.modules) == loaded_at_start["modules"]
     assert np.array_equal(tex.albedo, here["albedo"]) and tex.normal is None
     textures.draw_soon(ball, 256)  # drawn already: nothing to start
     assert not textures._DRAWING and len(calls) == 1
