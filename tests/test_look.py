@@ -364,6 +364,33 @@ def test_maps_drawn_on_a_thread_are_the_maps_drawn_here_and_drawn_once(monkeypat
     assert not textures._DRAWING and len(calls) == 1
 
 
+def test_maps_kept_in_the_store_are_read_at_once_not_drawn_on_a_thread(monkeypatch):
+    """A ball whose maps the cache keeps: draw_soon reads them on the calling thread (milliseconds) and
+    starts nothing; one the store lacks is drawn on the thread and kept once."""
+    import json
+
+    from bouncecomp.render import textures
+
+    ball = replace(PLAIN, pattern="tennis", color=(0.7, 0.9, 0.3), secondary_color=(0.9, 0.9, 0.9))
+    kept, made = {}, []
+
+    def store(kind, parts, make):
+        key = json.dumps([kind, parts], sort_keys=True)
+        if key not in kept:
+            kept[key] = make()
+            made.append(key)
+        return kept[key]
+
+    monkeypatch.setattr(textures, "_TEXTURES", {})
+    textures.draw_soon(ball, 128, store=store)  # not kept yet: drawn on the thread
+    first = textures.ball_texture(ball, 128, store=store)
+    assert len(made) == 1 and not textures._DRAWING
+    monkeypatch.setattr(textures, "_TEXTURES", {})  # a new process, as it were
+    textures.draw_soon(ball, 128, store=store)
+    assert not textures._DRAWING and len(textures._TEXTURES) == 1 and len(made) == 1
+    assert np.array_equal(textures.ball_texture(ball, 128).albedo, first.albedo)
+
+
 def test_a_thread_that_fails_to_draw_leaves_the_drawing_to_the_caller(monkeypatch):
     from bouncecomp.render import textures
 

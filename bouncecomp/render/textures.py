@@ -457,6 +457,14 @@ def ball_texture(ball: Ball, width: int = TEXTURE_WIDTH, *, store=None) -> BallT
 _DRAWING: dict[tuple, threading.Thread] = {}
 
 
+class _NotKept(Exception):
+    """The store has no maps for the ball (draw_soon's look before it draws)."""
+
+
+def _not_kept():
+    raise _NotKept
+
+
 def draw_soon(ball: Ball, width: int = TEXTURE_WIDTH, *, store=None) -> None:
     """Start drawing ``ball``'s maps on a thread of their own, for a shot that renders in this process:
     NumPy and the k-d tree's query release the GIL for most of the half second, so the maps are drawn
@@ -466,6 +474,12 @@ def draw_soon(ball: Ball, width: int = TEXTURE_WIDTH, *, store=None) -> None:
     key = (ball.pattern, tuple(ball.color), tuple(ball.secondary_color), int(width))
     if key in _TEXTURES or key in _DRAWING or ball.pattern not in _PATTERN_FUNCS:
         return
+    if store is not None:  # kept there already: read now (milliseconds), and nothing to draw or import
+        try:
+            ball_texture(ball, width, store=lambda kind, parts, make: store(kind, parts, _not_kept))
+            return
+        except _NotKept:
+            pass
     import numpy.random  # noqa: F401 - see above
     from scipy.spatial import cKDTree  # noqa: F401
 
