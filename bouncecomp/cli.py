@@ -274,13 +274,13 @@ def render_cmd(
             err.print(f"[bold]bouncecomp[/] {photo}")
         # The renderer gets ready (imports, GL, textures) in a process of its own while the scene is built;
         # not for --preview, whose scene is built sooner than a render process is ready (measured no faster).
-        renderer = (start_renderer(cfg.ball, cfg.render.platform, pixels=photo_pixels(photo),
-                                   store=cached_arrays if shot["cache"] is not False else None)
+        store = cached_arrays if shot["cache"] is not False else None  # where the ball's maps are kept
+        renderer = (start_renderer(cfg.ball, cfg.render.platform, pixels=photo_pixels(photo), store=store)
                     if _AS_COMMAND["on"] and not cfg.export.preview else None)
         if renderer is None:  # this process renders: its ball's maps are drawn beside the scene
             from .render.textures import draw_soon
 
-            draw_soon(cfg.ball, store=cached_arrays if shot["cache"] is not False else None)
+            draw_soon(cfg.ball, store=store)
         try:
             folders = []
             for k, vcfg in enumerate(variant_configs(cfg, shot["variants"]), start=1):

@@ -523,6 +523,10 @@ def surface_beyond(vertices: np.ndarray, faces: np.ndarray, points: np.ndarray) 
     F = np.asarray(faces)
     v0 = V[F[:, 0]]
     e1, e2 = V[F[:, 1]] - v0, V[F[:, 2]] - v0
+    # Every ray starts at the camera (the origin), so what depends on its start alone is made once.
+    tv = -v0
+    qv = np.cross(tv, e1)
+    tq = np.einsum("ij,ij->i", e2, qv)
     out = np.zeros(len(points), bool)
     for i, p in enumerate(np.asarray(points, dtype=np.float64)):
         r = float(np.linalg.norm(p))
@@ -533,11 +537,9 @@ def surface_beyond(vertices: np.ndarray, faces: np.ndarray, points: np.ndarray) 
         det = np.einsum("ij,ij->i", e1, pv)
         ok = np.abs(det) > 1e-12
         inv = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)
-        tv = -v0  # the ray starts at the camera, the origin
         a = np.einsum("ij,ij->i", tv, pv) * inv
-        qv = np.cross(tv, e1)
         b = (qv @ d) * inv
-        t = np.einsum("ij,ij->i", e2, qv) * inv
+        t = tq * inv
         out[i] = bool((ok & (a >= 0) & (b >= 0) & (a + b <= 1) & (t > r)).any())
     return out
 

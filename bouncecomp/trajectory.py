@@ -140,8 +140,9 @@ def _pchip_end(h0, h1, m0, m1) -> np.ndarray:
     d = ((2 * h0 + h1) * m0 - h0 * m1) / (h0 + h1)
     away = np.sign(d) != np.sign(m0)
     steep = (np.sign(m0) != np.sign(m1)) & (np.abs(d) > 3.0 * np.abs(m0))
+    capped = ~away & steep
     d[away] = 0.0
-    d[~away & steep] = 3.0 * m0[~away & steep]
+    d[capped] = 3.0 * m0[capped]
     return d
 
 

@@ -58,7 +58,7 @@ lives here, each with the reason:
     maps in exactly that frame, and the ball's primitive carries no tangents.
     The normal texture is sampled as linear data (only base colour and
     emissive are decoded from sRGB).
-13. **pyrender is imported without trimesh's package and pyglet's viewer.**
+13. **pyrender is imported without trimesh's package, FreeType and pyglet's viewer.**
     ``import pyrender`` imports all of trimesh (SciPy's spatial and sparse
     modules, and more: about 0.8 s of its 1.2-1.4 s on two cores) for one
     pure-NumPy module, ``trimesh.transformations``, and a few functions a shot

@@ -61,8 +61,6 @@ def _serve(conn, ball, platform: str, store) -> None:
             job = conn.recv()
         except (EOFError, OSError):
             return
-        if job is None:
-            return
         try:
             K, positions, orientations, ball, mesh, rs, lights, scene, count = job
             for i in range(count):

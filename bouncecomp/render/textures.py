@@ -423,6 +423,11 @@ def _draw(pattern: str, color: tuple, secondary: tuple, width: int) -> dict:
 
 
 _TEXTURES: dict[tuple, BallTexture] = {}
+
+
+def _texture_key(ball: Ball, width: int) -> tuple:
+    """What a ball's maps depend on: its pattern, its two colours and the map's width."""
+    return (ball.pattern, tuple(ball.color), tuple(ball.secondary_color), int(width))
 _TEXTURES_KEPT = 16
 
 
@@ -436,7 +441,7 @@ def ball_texture(ball: Ball, width: int = TEXTURE_WIDTH, *, store=None) -> BallT
     """
     if ball.pattern not in _PATTERN_FUNCS:
         raise ValueError(f"unknown ball pattern {ball.pattern!r} (known: {', '.join(PATTERNS)})")
-    key = (ball.pattern, tuple(ball.color), tuple(ball.secondary_color), int(width))
+    key = _texture_key(ball, width)
     drawing = _DRAWING.get(key)
     if drawing is not None and drawing is not threading.current_thread():
         drawing.join()  # draw_soon's thread: its maps, or (if it failed) drawn again here, raising here
@@ -471,7 +476,7 @@ def draw_soon(ball: Ball, width: int = TEXTURE_WIDTH, *, store=None) -> None:
     while the scene is built. ``ball_texture`` then waits for them. What the drawing imports on first
     use (NumPy's random module, SciPy's k-d tree, the cache's writer) is imported here, on the calling
     thread: imports on two threads at once can deadlock in the loader."""
-    key = (ball.pattern, tuple(ball.color), tuple(ball.secondary_color), int(width))
+    key = _texture_key(ball, width)
     if key in _TEXTURES or key in _DRAWING or ball.pattern not in _PATTERN_FUNCS:
         return
     if store is not None:  # kept there already: read now (milliseconds), and nothing to draw or import
