@@ -5,13 +5,14 @@ the same samples with one rule changed, and prints the mean L2 3D (x1e-4 m^2, wi
 interval), the share of clips gaining energy (the evaluation's test) and of clips whose correction
 was not shown whole:
 
-- ``shipped``: every rule as shipped;
-- ``no smaller weight``: a correction that gains energy from its first step is dropped whole for the
-  simulation on H's depth (``CORRECTION_WEIGHTS = (1,)``, the rule before);
-- ``no energy cut``: G's correction is shown whatever energy it gains (``ENERGY_RISE_LIMIT`` infinite);
+- ``shipped``: every rule as shipped (``bounded_correction``: G's correction weighted state by state,
+  each weight lowered by ``WEIGHT_STEP`` where the clip would gain energy);
+- ``step 0.25``, ``step 0.05``: coarser and finer weight steps (neighbours kept as close);
+- ``step 1``: each state either G's or the simulation's;
+- ``no energy bound``: G's correction is shown whatever energy it gains (``ENERGY_ATOL`` infinite);
 - ``z = 0``: G's noise input at its mean instead of one seeded draw.
 
-    .venv/bin/python benchmarks/ablate_resim.py --data DIR [--split test] [--limit 500]
+    .venv/bin/python benchmarks/ablate_resim.py --data DIR [--split test] [--limit 500] [--scene product]
 """
 from __future__ import annotations
 
@@ -30,15 +31,17 @@ sys.path.insert(0, str(REPO))
 def variants():
     from bouncecomp.resim import resimulate as rs
 
-    shipped = dict(CORRECTION_WEIGHTS=rs.CORRECTION_WEIGHTS, ENERGY_RISE_LIMIT=rs.ENERGY_RISE_LIMIT)
+    shipped = dict(WEIGHT_STEP=rs.WEIGHT_STEP, ENERGY_ATOL=rs.ENERGY_ATOL)
     update = rs.update_trajectory
 
     def at_mean(models, encoding, x, z):
         return update(models, encoding, x, 0.0)
 
     return {"shipped": (shipped, update),
-            "no smaller weight": (dict(shipped, CORRECTION_WEIGHTS=(1.0,)), update),
-            "no energy cut": (dict(shipped, ENERGY_RISE_LIMIT=float("inf")), update),
+            "step 0.25": (dict(shipped, WEIGHT_STEP=0.25), update),
+            "step 0.05": (dict(shipped, WEIGHT_STEP=0.05), update),
+            "step 1": (dict(shipped, WEIGHT_STEP=1.0), update),
+            "no energy bound": (dict(shipped, ENERGY_ATOL=float("inf")), update),
             "z = 0": (shipped, at_mean)}
 
 
@@ -47,6 +50,8 @@ def main() -> None:
     ap.add_argument("--data", required=True, type=Path)
     ap.add_argument("--split", default="test")
     ap.add_argument("--limit", type=int, default=None)
+    ap.add_argument("--scene", default="raw", help="raw or product: which annotation (as `bouncecomp eval`)")
+    ap.add_argument("--only", default=None, help="run only these variants (names joined by ';')")
     ap.add_argument("--out", type=Path, default=None, help="write the per-variant numbers here as JSON")
     args = ap.parse_args()
     logging.getLogger("bouncecomp").setLevel(logging.ERROR)
@@ -57,13 +62,15 @@ def main() -> None:
     from bouncecomp.synth import load_manifest
     from bouncecomp.synth.samples import config_from_dict
 
-    s = load_split(args.data, args.split)
+    s = load_split(args.data, args.split, scene=args.scene)
     keep = np.flatnonzero(s["ok"] & np.isfinite(s["trajectory0"]).all((1, 2)))
     if args.limit:
         keep = keep[:args.limit]
     synth_cfg = config_from_dict(load_manifest(args.data)["config"])
     out = {}
     for name, (constants, update) in variants().items():
+        if args.only and name not in args.only.split(";"):
+            continue
         saved = {k: getattr(rs, k) for k in constants} | {"update_trajectory": rs.update_trajectory}
         for k, v in constants.items():
             setattr(rs, k, v)

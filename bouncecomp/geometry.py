@@ -512,35 +512,28 @@ def scene_geometry(z: np.ndarray, valid: np.ndarray, K: Intrinsics, settings: Ge
     return SceneGeometry(verts, faces, gravity, floor, source, stride, z_fixed, tuple(notes))
 
 
-def surface_beyond(vertices: np.ndarray, faces: np.ndarray, points: np.ndarray) -> np.ndarray:
-    """(k,) bool: whether the camera's ray through each of (k, 3) points meets the mesh again beyond it.
-
-    A point behind a nearer surface with another one beyond it lies between the two (behind a pole,
-    in front of the wall closed behind it), not behind the whole scene. Moller-Trumbore against every
-    triangle, a point at a time: made for the few states of a clip that a surface hides.
+def segments_cross(vertices: np.ndarray, faces: np.ndarray, starts: np.ndarray, ends: np.ndarray) -> np.ndarray:
+    """(k,) bool: whether the straight way from each of (k, 3) ``starts`` to its ``ends`` passes
+    through a triangle of the mesh (touching it at the end counts). Moller-Trumbore against every
+    triangle, a segment at a time: made for the few states of a clip that lie behind a surface.
     """
     V = np.asarray(vertices, dtype=np.float64)
     F = np.asarray(faces)
     v0 = V[F[:, 0]]
     e1, e2 = V[F[:, 1]] - v0, V[F[:, 2]] - v0
-    # Every ray starts at the camera (the origin), so what depends on its start alone is made once.
-    tv = -v0
-    qv = np.cross(tv, e1)
-    tq = np.einsum("ij,ij->i", e2, qv)
-    out = np.zeros(len(points), bool)
-    for i, p in enumerate(np.asarray(points, dtype=np.float64)):
-        r = float(np.linalg.norm(p))
-        if r <= 0:
-            continue
-        d = p / r
+    out = np.zeros(len(starts), bool)
+    for i, (a, b) in enumerate(zip(np.asarray(starts, dtype=np.float64), np.asarray(ends, dtype=np.float64))):
+        d = b - a
         pv = np.cross(d, e2)
         det = np.einsum("ij,ij->i", e1, pv)
         ok = np.abs(det) > 1e-12
         inv = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)
-        a = np.einsum("ij,ij->i", tv, pv) * inv
-        b = (qv @ d) * inv
-        t = tq * inv
-        out[i] = bool((ok & (a >= 0) & (b >= 0) & (a + b <= 1) & (t > r)).any())
+        tv = a - v0
+        u = np.einsum("ij,ij->i", tv, pv) * inv
+        qv = np.cross(tv, e1)
+        v = (qv @ d) * inv
+        t = np.einsum("ij,ij->i", e2, qv) * inv
+        out[i] = bool((ok & (u >= 0) & (v >= 0) & (u + v <= 1) & (t > 0) & (t <= 1)).any())
     return out
 
 

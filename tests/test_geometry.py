@@ -232,14 +232,17 @@ def test_the_fill_is_exact_where_the_last_grid_column_is_nearer_than_a_stride():
 
 
 def test_the_push_out_leaves_a_state_between_a_pole_and_its_wall_and_brings_one_behind_the_wall_back(small_K):
-    from bouncecomp.geometry import surface_beyond
+    from bouncecomp.geometry import segments_cross
     from bouncecomp.resim.resimulate import push_out_of_mesh
 
     z = _wall_and_pole(small_K, wall=6.0, pole=4.0)
     geo = scene_geometry(z, np.ones_like(z, bool), small_K, GeometrySettings(), CameraSettings())
+    # The physics had the ball between the pole and the wall, then in front of the wall.
+    free = np.array([[0.0, 0.5, 4.5], [0.0, 0.5, 5.5]])
     between, outside = np.array([0.0, 0.5, 4.6]), np.array([0.0, 0.5, 6.5])
-    assert surface_beyond(geo.vertices, geo.faces, np.array([between, outside])).tolist() == [True, False]
-    out, moved = push_out_of_mesh(np.array([between, outside]), geo.vertices, geo.faces, 0.033, geo.floor)
+    pos = np.array([between, outside])
+    assert segments_cross(geo.vertices, geo.faces, free, pos).tolist() == [False, True]
+    out, moved = push_out_of_mesh(pos, free, geo.vertices, geo.faces, 0.033, geo.floor)
     np.testing.assert_array_equal(out[0], between)
     assert moved[0] == 0.0
     assert abs(out[1][2] - (6.0 - 0.033)) < 0.01

@@ -227,7 +227,7 @@ def _shot(photo, **kw):
 def test_every_mode_runs_and_full_differs_from_off(tiny_models, tmp_path, monkeypatch):
     from bouncecomp.resim import resimulate
 
-    monkeypatch.setattr(resimulate, "ENERGY_RISE_LIMIT", np.inf)  # the random G gains energy: show it anyway
+    monkeypatch.setattr(resimulate, "ENERGY_ATOL", np.inf)  # the random G gains energy: show it anyway
     photo = _photo(tmp_path)
     off = _shot(photo, resim="off")
     full = _shot(photo, resim="full")
@@ -236,22 +236,35 @@ def test_every_mode_runs_and_full_differs_from_off(tiny_models, tmp_path, monkey
     assert not np.allclose(full.frames.position, off.frames.position)
     assert np.isfinite(full.frames.position).all()
     assert full.resim["mode"] == "full" and "depth_range_m" in full.resim and "pushed_out_m" in full.resim
-    assert full.resim["energy_rise_J_per_kg"] > 0 and "fallback" not in full.resim
+    assert "fallback" not in full.resim
     for mode in ("traj", "depth"):
         assert _shot(photo, resim=mode).resim["mode"] == mode
 
 
-def test_full_keeps_g_only_up_to_where_the_ball_gains_energy(tiny_models, tmp_path, monkeypatch):
-    """A correction that follows the simulation, then jumps 50 cm sideways at 0.5 s: full keeps it up to
-    there, then simulates. (The random tiny G gains energy from its very first step against the
-    launch: then its correction is taken at a smaller weight, here cut again where that gains.)"""
+def test_full_shows_no_energy_gain_and_simulates_on_after_the_corrected_clip(tiny_models, tmp_path, monkeypatch):
+    """The random tiny G gains energy: full takes its correction at a smaller weight where it does, so
+    the 1.5 s it corrects gains nothing, and the ball is simulated on at the physics rate. A correction
+    that jumps 50 cm sideways at 0.5 s is weighted down around the jump and kept elsewhere."""
     from bouncecomp.resim import resimulate
 
     photo = _photo(tmp_path)
+
+    def check(full):
+        assert full.trajectory.meta.get("stage") != "physics"
+        t = full.trajectory.t
+        head = full.trajectory.position[:T]
+        assert np.allclose(np.diff(t[:T]), 1 / 20) and np.allclose(np.diff(t[T:]), 1 / 240)
+        np.testing.assert_array_equal(head[0], full.launch.position)
+        g = np.asarray(full.geometry.gravity)
+        excess = np.maximum(resimulate.energy_excess_of(head, g, full.launch),
+                            resimulate._excess_over_first(head, g))
+        assert excess.max() <= resimulate.ENERGY_ATOL
+        assert full.frames.t[-1] == pytest.approx(3.0 - 1 / full.config.export.fps)
+        assert np.isfinite(full.frames.position).all()
+
     full = _shot(photo, resim="full", duration=3.0)
-    assert full.resim["correction_weight"] in resimulate.CORRECTION_WEIGHTS[1:]
-    assert "of its size" in full.resim["fallback"] and "kept to" in full.resim["fallback"]
-    assert full.trajectory.meta.get("stage") != "physics"
+    assert full.resim["correction_weight_min"] < 1 and "smaller weight" in full.resim["fallback"]
+    check(full)
 
     def jumps_at_half_a_second(models, encoding, x, z):
         out = np.array(x, np.float64)
@@ -260,26 +273,8 @@ def test_full_keeps_g_only_up_to_where_the_ball_gains_energy(tiny_models, tmp_pa
 
     monkeypatch.setattr(resimulate, "update_trajectory", jumps_at_half_a_second)
     full = _shot(photo, resim="full", duration=3.0)
-    assert full.resim["energy_rise_J_per_kg"] > resimulate.ENERGY_RISE_LIMIT
-    assert "gains" in full.resim["fallback"]
-    assert full.frames.t[-1] == pytest.approx(3.0 - 1 / full.config.export.fps) and np.isfinite(full.frames.position).all()
-    # G's 20 Hz states up to where the gain starts, then the simulation at the physics rate.
-    kept = float(full.resim["fallback"].split("kept to ")[1].split(" s")[0])
-    t = full.trajectory.t
-    head = t[t <= kept + 1e-9]
-    assert kept == pytest.approx(0.45) and np.allclose(np.diff(head), 1 / 20)
-    assert np.allclose(np.diff(t[len(head):]), 1 / 240)
-    np.testing.assert_array_equal(full.trajectory.position[0], full.launch.position)
-
-
-def test_physical_prefix_ends_before_the_first_interval_that_gains_energy():
-    from bouncecomp.resim.resimulate import energy_excess_of, physical_prefix
-
-    x = _flight([0.6, 0.0, 0.0], floor=1.0, e=0.7)[0].numpy().astype(np.float64)
-    g = np.array([0.0, 9.81, 0.0])
-    assert physical_prefix(energy_excess_of(x, g)) == T
-    x[10:, 1] -= 0.3  # the ball jumps 30 cm up between states 9 and 10
-    assert physical_prefix(energy_excess_of(x, g)) == 10
+    assert "smaller weight" in full.resim["fallback"]
+    check(full)
 
 
 def test_same_seed_same_trajectory_other_seed_other(tiny_models, tmp_path):
@@ -303,7 +298,7 @@ def test_push_out_of_mesh_moves_a_penetrating_ball_to_the_surface():
     v = np.array([[-5, 1, -5], [5, 1, -5], [5, 1, 5], [-5, 1, 5]], float)  # the plane y = 1 (floor, y down)
     f = np.array([[0, 1, 2], [0, 2, 3]])  # wound so the normal faces the camera (-y), as grid meshes are
     pos = np.array([[0, 0.5, 0], [0, 0.98, 0], [0, 1.2, 0]])  # above, penetrating, through
-    out, moved = push_out_of_mesh(pos, v, f, 0.05)
+    out, moved = push_out_of_mesh(pos, np.array([[0, 0.5, 0]] * 3), v, f, 0.05)
     assert moved[0] == pytest.approx(0)
     assert out[1, 1] == pytest.approx(0.95) and out[2, 1] == pytest.approx(0.95)
 

@@ -118,17 +118,20 @@ def test_energy_reference_is_the_launch_so_a_first_step_that_gains_is_caught():
     excess = rs.energy_excess_of(fast, g, launch)
     # 0.5 (4 - 1) |v0|^2 = 1.875 J/kg more than the launch, less the tolerance (5% of 0.6 m of fall).
     assert excess.shape == (n - 1,) and excess[0] > 1.0
-    assert rs.physical_prefix(excess, first=0) == 1
     # The true flight gains nothing against its launch (chord energies fall 0.03 J/kg short of it).
     assert rs.energy_excess_of(true, g, launch).max() == 0
-    assert rs.physical_prefix(rs.energy_excess_of(true, g, launch), first=0) == n
 
 
-def test_full_falls_back_when_gs_first_step_already_gains_energy(stand_ins):
+def gains(x, g, launch):
+    """The largest energy gain (J/kg) of 20 Hz states over the launch or over their own first interval."""
+    return float(max(rs.energy_excess_of(x, g, launch).max(), rs._excess_over_first(x, g).max()))
+
+
+def test_a_first_step_that_gains_energy_is_weighted_down_until_nothing_gains(stand_ins):
     """Through resimulate: G's correction jumps 60 cm sideways in its first step and then follows the
-    simulated path. Every interval after the first has less energy than that first one, so the old
-    check (against G's first step) passed it; against the launch it is caught at once, and even at
-    the smallest weight (a 15 cm jump) it gains, so the simulation is kept."""
+    simulated path. Against its own first step nothing after it gains (the old check passed it);
+    against the launch it gains at once. The weighting lowers the correction where it gains, so the
+    clip shown gains nothing, and it starts at the launch."""
     cfg = config("full")
     z = room_depth()
     launch = Launch(np.array([0.0, 0.3, 2.5]), np.array([0.6, -0.8, 0.0]), np.zeros(3))
@@ -136,44 +139,42 @@ def test_full_falls_back_when_gs_first_step_already_gains_energy(stand_ins):
     stand_ins["G"] = lambda x: x + jump
     _, sim, final, _, info = throw(cfg, z, launch, stand_ins)
     g = np.array([0.0, 9.81, 0.0])
-    assert rs.energy_excess_of(rs.network_states(sim) + jump, g).sum() <= rs.ENERGY_RISE_LIMIT  # the old check
-    assert info["energy_rise_J_per_kg"] > rs.ENERGY_RISE_LIMIT
-    assert "from its start" in info["fallback"] and "correction_weight" not in info
-    np.testing.assert_array_equal(final.position, rs.starting_at(sim, launch).position)
-
-
-def test_a_correction_a_little_faster_than_the_throw_is_taken_at_a_smaller_weight(stand_ins):
-    """G's states are the simulation's moved 20% further from the launch: from its first step the ball
-    has more energy than the throw gave it. Rather than dropping G for the simulation, its correction
-    (its states minus the simulation's) is taken at the largest of CORRECTION_WEIGHTS that gains
-    nothing: the clip shown is then the simulation's with every state that fraction of the way to G's."""
-    cfg = config("full")
-    z = room_depth()
-    launch = Launch(np.array([0.0, 0.3, 2.0]), np.array([0.5, -0.5, 2.0]), np.zeros(3))
-    _, sim, _, _, _ = throw(cfg, z, launch, stand_ins)
     s1 = rs.network_states(sim)
-    fast = s1[0] + 1.2 * (s1 - s1[0])
-    g = np.array([0.0, 9.81, 0.0])
-    assert rs.physical_prefix(rs.energy_excess_of(fast, g, launch), first=0) < 3  # gains from its start
-    stand_ins["G"] = lambda x: fast
-    _, sim, final, _, info = throw(cfg, z, launch, stand_ins)
-    w = info["correction_weight"]
-    assert 0 < w < 1 and f"taken at {w:g} of its size" in info["fallback"]
-    np.testing.assert_array_equal(final.position[0], launch.position)
-    # The clip shown starts as the weighted correction (before the push-out meets the floor) ...
+    assert rs.energy_excess_of(s1 + jump, g).max() == 0 and gains(s1 + jump, g, launch) > 1.0  # the premise
     x = rs.network_states(final)
-    np.testing.assert_allclose(x[1:5], (s1 + w * (fast - s1))[1:5], atol=1e-6)
-    assert final.meta.get("stage") == "resim"
-    # ... and wherever it still gains energy, it is cut and simulated on from there, as at full weight.
-    if info["energy_rise_J_per_kg"] > rs.ENERGY_RISE_LIMIT:
-        assert "kept to" in info["fallback"]
+    assert gains(x, g, launch) <= rs.ENERGY_ATOL
+    assert info["correction_weight_min"] < 1 and "smaller weight" in info["fallback"]
+    np.testing.assert_array_equal(final.position[0], launch.position)
+
+
+def test_the_weights_fall_where_the_correction_gains_and_stay_whole_elsewhere():
+    """bounded_correction on a free flight over a floor plane: G's states are the true flight with a
+    blip of 20 cm up at state 12 alone. The weights fall around the blip, change by at most
+    WEIGHT_STEP from state to state, and stay 1 far from it; no interval gains. A correction that loses energy (a
+    flight 20% slower) is taken whole."""
+    g = np.array([0.0, 9.81, 0.0])
+    z = room_depth()
+    geo = geometry(z)
+    launch = Launch(np.array([0.0, 0.3, 2.5]), np.array([0.3, -0.5, 0.2]), np.zeros(3))
+    t = np.arange(T)[:, None] / HZ
+    fly = launch.position + launch.velocity * t + 0.5 * g * np.minimum(t, 0.4) ** 2  # stays in the air
+    x_g = fly.copy()
+    x_g[12, 1] -= 0.2
+    x, w, _ = rs.bounded_correction(fly, x_g, launch, geo, 0.03)
+    assert gains(x, g, launch) <= rs.ENERGY_ATOL
+    assert w[12] < 1 and w[1] == 1 and w[-1] == 1
+    assert np.abs(np.diff(w[1:])).max() <= rs.WEIGHT_STEP + 1e-12
+    np.testing.assert_allclose(x, fly + w[:, None] * (x_g - fly), atol=1e-12)
+    slow = launch.position + 0.8 * (fly - launch.position)
+    x, w, _ = rs.bounded_correction(fly, slow, launch, geo, 0.03)
+    assert (w == 1).all() and np.allclose(x[1:], slow[1:])
 
 
 def test_a_correction_heading_out_through_an_open_edge_is_not_shown(stand_ins, monkeypatch):
     """The escaping clip, in essentials: the mesh covers the photo's view and ends at its border; G's
     correction carries the ball sideways out through the left border while the simulation on the
-    same scene stays in view. The guard holds even with the energy cut lifted."""
-    monkeypatch.setattr(rs, "ENERGY_RISE_LIMIT", np.inf)
+    same scene stays in view. The guard holds even with the energy bound lifted."""
+    monkeypatch.setattr(rs, "ENERGY_ATOL", np.inf)
     cfg = config("full")
     z = room_depth()
     launch = Launch(np.array([0.0, 0.3, 2.5]), np.array([0.2, -0.5, 0.0]), np.zeros(3))
@@ -191,29 +192,24 @@ def test_a_correction_heading_out_through_an_open_edge_is_not_shown(stand_ins, m
     assert "fallback" not in info and final.meta.get("stage") == "resim"
 
 
-def test_push_out_does_not_carry_a_state_across_an_open_edge():
-    """A strip of floor (y = 1, y down) ending at x = 1: a state beside its open edge, below the
-    floor's level, is on the far side of the nearest triangle, but not behind the surface. The old
-    rule put it on top of the floor (0.45 m away); now it stays, and one overlapping the edge is
-    moved only away from it."""
+def test_push_out_judges_a_state_by_the_way_from_where_the_physics_had_the_ball():
+    """A strip of floor (y = 1, y down) ending at x = 1. A state below the floor's level, beside its
+    open edge, reached from beside the strip, is where the physics could be: it stays (judged by its
+    nearest triangle's side, it was put on top of the floor, 0.45 m away). One overlapping the edge is
+    moved only away from it. One that went through the strip from above is put back above it; the
+    simulation's own state under the strip (it rolled round the edge) is left where it is."""
     v = np.array([[-1, 1, 1], [1, 1, 1], [1, 1, 3], [-1, 1, 3]], float)
     f = np.array([[0, 1, 2], [0, 2, 3]])
     r = 0.05
-    beside = np.array([[1.3, 1.3, 2.0]])  # 0.42 m from the edge x = 1, 0.3 m below the floor's level
-    out, moved = rs.push_out_of_mesh(beside, v, f, r)
+    beside, free = np.array([[1.3, 1.3, 2.0]]), np.array([[1.3, 0.9, 2.0]])
+    out, moved = rs.push_out_of_mesh(beside, free, v, f, r)
     assert moved[0] == 0 and np.array_equal(out, beside)
     touching = np.array([[1.03, 1.01, 2.0]])  # 3.2 cm from the edge: overlaps it
-    out, moved = rs.push_out_of_mesh(touching, v, f, r)
+    out, moved = rs.push_out_of_mesh(touching, free, v, f, r)
     d = out[0] - np.array([1.0, 1.0, 2.0])
     assert np.linalg.norm(d) == pytest.approx(r) and d[0] > 0 and d[1] > 0  # away, not across
-    # Inside the strip, the far side is still behind the surface and is pushed out as before.
-    out, _ = rs.push_out_of_mesh(np.array([[0.0, 1.2, 2.0]]), v, f, r)
+    under = np.array([[0.0, 1.2, 2.0]])
+    out, _ = rs.push_out_of_mesh(under, np.array([[0.0, 0.9, 2.0]]), v, f, r)
     assert out[0, 1] == pytest.approx(1 - r)
-
-
-def test_on_open_edge_tells_border_edges_from_inner_ones():
-    v = np.array([[-1, 1, 1], [1, 1, 1], [1, 1, 3], [-1, 1, 3]], float)
-    f = np.array([[0, 1, 2], [0, 2, 3]])
-    pts = np.array([[1.0, 1.0, 2.0], [0.0, 1.0, 2.0], [0.5, 1.0, 1.5]])  # border x = 1, diagonal, inside
-    tris = f[[0, 0, 0]]
-    assert rs.on_open_edge(f, tris, v[tris], pts).tolist() == [True, False, False]
+    out, moved = rs.push_out_of_mesh(under, under, v, f, r)
+    assert moved[0] == 0 and np.array_equal(out, under)

@@ -28,12 +28,12 @@ from .clip import HZ, T, ResimConfig, rescale_depth, rescale_depth_by_scale
 
 
 MODES = ("full", "traj", "depth", "off")
-ENERGY_RISE_LIMIT = 0.25
-"""J/kg (``energy_excess_of`` summed; about 2.5 cm of height over the clip): when G's correction gains
-more than this, ``full`` keeps it only up to where the gain starts and simulates on from there."""
-CORRECTION_WEIGHTS = (1.0, 0.75, 0.5, 0.25)
-"""When G's correction (its states minus the simulation's) gains energy from its very first step, it is
-taken at the first of these weights at which it does not (or gains only later), before giving it up."""
+WEIGHT_STEP = 0.1
+"""How much ``bounded_correction`` lowers a state's weight at a time, and how far apart neighbouring
+states' weights may be (the blend bends over at least 1 / WEIGHT_STEP states)."""
+ENERGY_ATOL = 0.01
+"""J/kg (about a millimetre of height) an interval may have above the reference before it counts as a
+gain (``bounded_correction``), as in the evaluation's speed-gain test."""
 NAMES = {"G": "resim_G.safetensors", "H": "resim_H.safetensors"}
 
 
@@ -113,15 +113,48 @@ def energy_excess_of(x: np.ndarray, gravity: np.ndarray, launch: Optional[Launch
     return np.maximum(e - e0 - tol * abs(e0 - g * h.min()), 0.0)
 
 
-def physical_prefix(excess: np.ndarray, atol: float = 0.01, first: int = 1) -> int:
-    """How many states come before the first interval that gains energy (``energy_excess_of`` above
-    ``atol`` J/kg): the motion up to there can be kept, and simulated on from its last state.
+def bounded_correction(s1: np.ndarray, x_g: np.ndarray, launch: Launch, geo: SceneGeometry, radius: float,
+                       step: float = WEIGHT_STEP, atol: float = ENERGY_ATOL
+                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """G's correction of the simulation, weighted state by state so that the ball never gains energy.
 
-    ``first`` is the interval ``excess[0]`` describes: 1 for ``energy_excess_of`` without a launch,
-    0 with one. Interval i joins states i and i + 1, so a gain in interval i keeps states 0 ... i.
+    ``s1`` (T, 3) the simulation's 20 Hz states, ``x_g`` G's. State t is ``s1[t] + w[t] (x_g[t] - s1[t])``
+    (the launch stays where it is) pushed out of the mesh (``push_out_of_mesh``, the simulation's state
+    as the free reference). Every weight starts at 1. Wherever an interval has more energy than the
+    launch or than the clip's own first interval (``energy_excess_of``, above ``atol`` J/kg), the weight
+    of its later state is lowered by ``step`` (of its earlier one once the later is the simulation's),
+    and neighbouring weights are held within ``step`` of each other so the blend bends smoothly; until
+    no interval gains. The simulation itself (every weight 0) gains nothing, so this ends.
+
+    Returns the states, their weights and how far each state after the launch was pushed out.
     """
-    bad = np.flatnonzero(excess > atol)
-    return len(excess) + first + 1 if not len(bad) else int(bad[0]) + first + 1
+    d = x_g - s1
+    w = np.ones(len(s1))
+    while True:
+        x = s1 + w[:, None] * d
+        x[0] = launch.position
+        x[1:], moved = push_out_of_mesh(x[1:], s1[1:], geo.vertices, geo.faces, radius, geo.floor)
+        excess = np.maximum(energy_excess_of(x, geo.gravity, launch), _excess_over_first(x, geo.gravity))
+        bad = np.flatnonzero(excess > atol)
+        lower = np.where(w[bad + 1] > 0, bad + 1, np.maximum(bad, 1))
+        lower = np.unique(lower[w[lower] > 0])
+        if not len(lower):
+            return x, w, moved
+        w[lower] = np.maximum(w[lower] - step, 0.0)
+        for t in range(2, len(w)):
+            w[t] = min(w[t], w[t - 1] + step)
+        for t in range(len(w) - 2, 0, -1):
+            w[t] = min(w[t], w[t + 1] + step)
+
+
+def _excess_over_first(x: np.ndarray, gravity: np.ndarray, tol: float = 0.05) -> np.ndarray:
+    """``energy_excess_of`` without a launch, in NumPy and shaped as with one: (T - 1,), 0 for the first
+    interval (the reference)."""
+    g = float(np.linalg.norm(gravity))
+    h = x @ (-np.asarray(gravity, dtype=np.float64) / g)
+    v = np.diff(x, axis=0) * HZ
+    e = 0.5 * np.einsum("ij,ij->i", v, v) + g * 0.5 * (h[1:] + h[:-1])
+    return np.maximum(e - e[0] - tol * abs(e[0] - g * h.min()), 0.0)
 
 
 def bounce_states(x: np.ndarray, gravity: np.ndarray) -> np.ndarray:
@@ -167,42 +200,37 @@ def _integrate(q: np.ndarray, omega: np.ndarray, dt: float) -> np.ndarray:
     return out / np.linalg.norm(out)
 
 
-def push_out_of_mesh(pos: np.ndarray, vertices: np.ndarray, faces: np.ndarray, radius: float,
-                     floor=None) -> tuple[np.ndarray, np.ndarray]:
-    """Move every state that penetrates the mesh (or the floor plane) out along the surface normal.
+def push_out_of_mesh(pos: np.ndarray, free: np.ndarray, vertices: np.ndarray, faces: np.ndarray,
+                     radius: float, floor=None) -> tuple[np.ndarray, np.ndarray]:
+    """Move every state that penetrates the mesh (or the floor plane) out of it.
 
     G's states may sink into a surface (a bounce a little low, a roll through a slope): shown, the
     ball would vanish into the floor, and the simulation that continues from the last state would
-    start inside the scene. A state on the far side of its nearest triangle is behind the surface and
-    is put in front of it; but when that nearest point lies on an open edge of the mesh (a border of
-    the photo, a cut across a depth discontinuity), the state is beside the surface, not behind it:
-    it is moved only if the ball overlaps the edge, and then just away from it, never across. So is a
-    state with another surface beyond it on its camera ray: it lies between the two (behind a pole, in
-    front of the wall closed behind it), free space as the physics has it, not behind the scene.
+    start inside the scene. ``free`` (n, 3) is where the physics had the ball at the same times (the
+    simulation's states). A state is through a surface when the straight way from its free state to
+    it crosses the mesh: it is put back in front of its nearest triangle. Any other state is where the
+    physics could be (in front of a surface, behind one seen from the camera, out past an open edge
+    of the mesh): it is moved only if the ball overlaps the surface, and then just away from it.
+    Judging by the camera's side of each triangle instead moved the simulation's own states, rolling
+    behind an occluder, by up to 2 m.
 
     (n, 3) positions in camera metres -> the corrected (n, 3) positions and the (n,) distance each
     was moved (metres).
     """
-    from ..geometry import closest_points, surface_beyond
+    from ..geometry import closest_points, segments_cross
 
     out = np.array(pos, dtype=np.float64)
     closest, dist, tri = closest_points(vertices, faces, out)
     corners = np.asarray(vertices, dtype=np.float64)[np.asarray(faces)[tri]]
     normals = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
     normals /= np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-300)
-    # Penetration: nearer than the radius to the surface, or on its far side.
-    side = np.einsum("ij,ij->i", out - closest, normals)
-    beside = np.zeros(len(out), bool)
-    behind = side < 0
-    if behind.any():
-        beside[behind] = on_open_edge(faces, np.asarray(faces)[tri[behind]], corners[behind], closest[behind])
-        inner = behind & ~beside
-        if inner.any():
-            beside[inner] = surface_beyond(vertices, faces, out[inner])
-    depth = np.where(side >= 0, radius - dist, radius + dist)
-    depth[beside] = radius - dist[beside]
+    through = np.einsum("ij,ij->i", out - closest, normals) < 0
+    if through.any():
+        through[through] = segments_cross(vertices, faces, np.asarray(free, dtype=np.float64)[through],
+                                          out[through])
+    depth = np.where(through, radius + dist, radius - dist)
     fix = depth > 1e-4
-    radial = beside & (dist > 1e-9)  # (a state exactly on the edge has no direction away from it)
+    radial = ~through & (dist > 1e-9)  # (a state exactly on the surface has no direction away from it)
     away = np.where(radial[:, None], (out - closest) / np.maximum(dist, 1e-12)[:, None], normals)
     out[fix] = closest[fix] + away[fix] * radius
     if floor is not None:
@@ -211,29 +239,6 @@ def push_out_of_mesh(pos: np.ndarray, vertices: np.ndarray, faces: np.ndarray, r
         out[below] += (radius - h[below])[:, None] * floor.normal
     moved = np.linalg.norm(out - pos, axis=1)
     return out, moved
-
-
-def on_open_edge(faces: np.ndarray, tri_faces: np.ndarray, corners: np.ndarray, points: np.ndarray,
-                 tol: float = 1e-7) -> np.ndarray:
-    """(k,) bool: whether each point (on its triangle) lies on an edge that no other face shares.
-
-    ``faces`` (m, 3) the whole mesh; ``tri_faces`` (k, 3) the vertex ids of each point's triangle,
-    ``corners`` (k, 3, 3) their positions, ``points`` (k, 3) metres. Only the faces around those
-    triangles are looked at, so this costs one pass over ``faces`` whatever its size.
-    """
-    F = np.asarray(faces)
-    near = F[np.isin(F, np.unique(tri_faces)).any(axis=1)]
-    out = np.zeros(len(points), bool)
-    for i in range(len(points)):
-        for j in range(3):
-            a, b = tri_faces[i, j], tri_faces[i, (j + 1) % 3]
-            if ((near == a).any(axis=1) & (near == b).any(axis=1)).sum() > 1:
-                continue  # an inner edge
-            p0, p1 = corners[i, j], corners[i, (j + 1) % 3]
-            e = p1 - p0
-            t = np.clip((points[i] - p0) @ e / max(float(e @ e), 1e-300), 0.0, 1.0)
-            out[i] |= np.linalg.norm(p0 + t * e - points[i]) <= tol
-    return out
 
 
 def leaves_view(pos: np.ndarray, vertices: np.ndarray, radius: float) -> Optional[int]:
@@ -301,10 +306,9 @@ def resimulate(cfg: ShotConfig, rgb: np.ndarray, Kw: Intrinsics, depth: DepthMap
 
     The returned trajectory starts exactly at ``launch.position``: when H's rescaled scene encloses
     the launch (its simulation would have to move the ball), the depth range is kept, and the push-out
-    of G's states leaves the first one alone. In ``full``, a correction by G that gains the ball energy
-    over the launch's (0.5 |v0|^2 + |g| h0) from its first step is taken at a smaller weight
-    (``CORRECTION_WEIGHTS``) or, failing that, dropped for the simulation; one that gains later is
-    kept only up to where the gain starts, and the ball is simulated on from there; one that carries the ball out of the mesh's view, where the simulation
+    of G's states leaves the first one alone. In ``full``, G's correction is weighted state by state so
+    that the ball never gains energy over the launch's (0.5 |v0|^2 + |g| h0) or its first interval's
+    (``bounded_correction``); one that carries the ball out of the mesh's view, where the simulation
     on the same scene stays in, is dropped for that simulation; ``info`` says so.
 
     Returns the final trajectory (physics rate past 1.5 s), the geometry and depth
@@ -393,37 +397,19 @@ def _resimulate(cfg, rgb, Kw, depth, geo, launch, simulated, raw, upright, camer
     rng = np.random.default_rng(cfg.seed)
     s1 = network_states(sim1)
     x_g = update_trajectory(models, encoding, s1, float(rng.standard_normal()))
-    for weight in CORRECTION_WEIGHTS if cfg.resim == "full" else (1.0,):
-        # G's correction of the simulation, at this weight (1: G's own states).
-        x = s1 + weight * (x_g - s1)
-        # The launch is where the user threw from: G keeps it (in float32), the push-out never moves it.
+    if cfg.resim == "full":
+        # The launch is where the user threw from: G keeps it, and the weighting never moves it.
+        x, w, moved = bounded_correction(s1, x_g, launch, geo1, cfg.ball.radius, WEIGHT_STEP, ENERGY_ATOL)
+        if w.min() < 1.0:
+            info["correction_weight_min"] = round(float(w.min()), 2)
+            info["fallback"] = (f"G's correction gains the ball energy: it is taken at a smaller weight where it "
+                                f"would (in full on {int((w[1:] == 1.0).sum())} of {len(w) - 1} states, down to "
+                                f"{w.min():.1f} of its size)")
+    else:
+        x = x_g.copy()
         x[0] = launch.position
-        x[1:], moved = push_out_of_mesh(x[1:], geo1.vertices, geo1.faces, cfg.ball.radius, geo1.floor)
-        # Against the launch's energy: a correction faster than the throw from its first step gains too.
-        excess = energy_excess_of(x, geo1.gravity, launch)
-        rise = float(excess.sum())
-        if rise <= ENERGY_RISE_LIMIT or physical_prefix(excess, first=0) >= 3:
-            break
+        x[1:], moved = push_out_of_mesh(x[1:], s1[1:], geo1.vertices, geo1.faces, cfg.ball.radius, geo1.floor)
     info["pushed_out_m"] = round(float(moved.max()), 4)
-    info["energy_rise_J_per_kg"] = round(rise, 3)
-    if weight < 1.0:
-        info["correction_weight"] = weight
-        info["fallback"] = (f"G's correction gains energy from its first step at full size; it is taken at "
-                            f"{weight:g} of its size")
-    if cfg.resim == "full" and rise > ENERGY_RISE_LIMIT:
-        # A ball cannot gain energy: past the point where G's correction starts to, it is not physical
-        # (a throw unlike those G was trained on, say). Keep the motion up to there and simulate on.
-        keep = physical_prefix(excess, first=0)
-        if keep < 3:
-            info.pop("correction_weight", None)
-            info["fallback"] = (f"G's correction gains {rise:.2f} J/kg of energy from its start, even at "
-                                f"{CORRECTION_WEIGHTS[-1]:g} of its size: the simulation on H's corrected depth "
-                                "is kept")
-            return sim1, geo1, depth1, info
-        x = x[:keep]
-        cut = (f"it gains {rise:.2f} J/kg of energy (limit {ENERGY_RISE_LIMIT}), so it is kept to "
-               f"{(keep - 1) / HZ:.2f} s, where the gain starts, and simulated on from there")
-        info["fallback"] = f"{info['fallback']}; {cut}" if "fallback" in info else f"G's correction: {cut}"
     corrected = corrected_trajectory(x, geo1.gravity, cfg.ball.radius, sim1.orientation[0], launch.spin)
     if cfg.physics.duration > corrected.t[-1] + 1e-9:
         rest = replace(cfg.physics, duration=cfg.physics.duration - float(corrected.t[-1]))
@@ -449,9 +435,9 @@ def _resimulate(cfg, rgb, Kw, depth, geo, launch, simulated, raw, upright, camer
     return corrected, geo1, depth1, info
 
 
-__all__ = ["CORRECTION_WEIGHTS", "ENERGY_RISE_LIMIT", "MODES", "ResimModels", "bounce_states", "concat",
+__all__ = ["ENERGY_ATOL", "MODES", "ResimModels", "bounce_states", "concat",
            "continue_launch",
            "correct_depth_range", "corrected_trajectory", "energy_excess_of", "load_models", "models_available",
-           "leaves_view", "network_states", "on_open_edge", "physical_prefix", "push_out_of_mesh", "rescale_depth", "rescale_depth_by_scale",
+           "bounded_correction", "leaves_view", "network_states", "push_out_of_mesh", "rescale_depth", "rescale_depth_by_scale",
            "rolling_orientation",
            "resimulate", "starting_at", "update_trajectory"]
