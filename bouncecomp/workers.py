@@ -294,6 +294,11 @@ def _local_worker_main(conn) -> None:
             conn.send(_call(*msg))
     except (EOFError, OSError, KeyboardInterrupt, SystemExit):
         return  # the parent is gone or stopping the run; nothing half-written is left behind
+    finally:
+        # Past the last job nothing is left to clean up: a SIGTERM from a parent tired of waiting
+        # (the renderer's teardown at exit can take seconds on a busy machine) just ends the process,
+        # instead of raising SystemExit inside an exit handler, which printed a traceback.
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
 
 
 class _LocalWorker:

@@ -111,3 +111,21 @@ def test_make_pool_checks_the_flags():
     with pytest.raises(InputError, match="--workers must be at least 1"):
         workers.make_pool("local", 0)
     assert workers.make_pool("local").slots == workers.usable_cores()
+
+
+def test_a_worker_past_its_last_job_ends_quietly_on_sigterm(monkeypatch):
+    """Once the parent has said stop, a SIGTERM (sent when the worker's exit takes over 2 s) ends the
+    process at once: raised as SystemExit inside an exit handler it printed a traceback."""
+    import signal
+
+    class Stop:
+        def recv(self):
+            return None
+
+    monkeypatch.setattr(workers, "prepare_worker", lambda: None)
+    before = signal.getsignal(signal.SIGTERM)
+    try:
+        workers._local_worker_main(Stop())
+        assert signal.getsignal(signal.SIGTERM) == signal.SIG_DFL
+    finally:
+        signal.signal(signal.SIGTERM, before)
