@@ -130,21 +130,25 @@ def bounded_correction(s1: np.ndarray, x_g: np.ndarray, launch: Launch, geo: Sce
     """
     d = x_g - s1
     w = np.ones(len(s1))
+    x, moved = np.empty_like(s1), np.zeros(len(s1) - 1)
+    x[0] = launch.position
+    todo = np.arange(1, len(s1))  # the states whose weight changed: only they are pushed out again
     while True:
-        x = s1 + w[:, None] * d
-        x[0] = launch.position
-        x[1:], moved = push_out_of_mesh(x[1:], s1[1:], geo.vertices, geo.faces, radius, geo.floor)
+        x[todo], moved[todo - 1] = push_out_of_mesh(s1[todo] + w[todo, None] * d[todo], s1[todo], geo.vertices,
+                                                    geo.faces, radius, geo.floor)
         excess = np.maximum(energy_excess_of(x, geo.gravity, launch), _excess_over_first(x, geo.gravity))
         bad = np.flatnonzero(excess > atol)
         lower = np.where(w[bad + 1] > 0, bad + 1, np.maximum(bad, 1))
         lower = np.unique(lower[w[lower] > 0])
         if not len(lower):
             return x, w, moved
+        before = w.copy()
         w[lower] = np.maximum(w[lower] - step, 0.0)
         for t in range(2, len(w)):
             w[t] = min(w[t], w[t - 1] + step)
         for t in range(len(w) - 2, 0, -1):
             w[t] = min(w[t], w[t + 1] + step)
+        todo = np.flatnonzero(w != before)
 
 
 def _excess_over_first(x: np.ndarray, gravity: np.ndarray, tol: float = 0.05) -> np.ndarray:
@@ -212,7 +216,7 @@ def push_out_of_mesh(pos: np.ndarray, free: np.ndarray, vertices: np.ndarray, fa
     physics could be (in front of a surface, behind one seen from the camera, out past an open edge
     of the mesh): it is moved only if the ball overlaps the surface, and then just away from it.
     Judging by the camera's side of each triangle instead moved the simulation's own states, rolling
-    behind an occluder, by up to 2 m.
+    behind an occluder, by up to 1.8 m.
 
     (n, 3) positions in camera metres -> the corrected (n, 3) positions and the (n,) distance each
     was moved (metres).
