@@ -31,7 +31,7 @@ sys.path.insert(0, str(REPO))
 def variants():
     from bouncecomp.resim import resimulate as rs
 
-    shipped = dict(WEIGHT_STEP=rs.WEIGHT_STEP, ENERGY_ATOL=rs.ENERGY_ATOL)
+    shipped = dict(WEIGHT_STEP=rs.WEIGHT_STEP, ENERGY_ATOL=rs.ENERGY_ATOL, MIDAIR=rs.MIDAIR)
     update = rs.update_trajectory
 
     def at_mean(models, encoding, x, z):
@@ -42,6 +42,7 @@ def variants():
             "step 0.05": (dict(shipped, WEIGHT_STEP=0.05), update),
             "step 1": (dict(shipped, WEIGHT_STEP=1.0), update),
             "no energy bound": (dict(shipped, ENERGY_ATOL=float("inf")), update),
+            "no mid-air rule": (dict(shipped, MIDAIR=False), update),
             "z = 0": (shipped, at_mean)}
 
 

@@ -181,3 +181,88 @@ def pixel_track(traj: Trajectory, K: Intrinsics, radius: float) -> dict:
     inside = ((z > radius) & (uv[:, 0] + r_px >= 0) & (uv[:, 0] - r_px <= K.width - 1)
               & (uv[:, 1] + r_px >= 0) & (uv[:, 1] - r_px <= K.height - 1))
     return {"uv": uv, "radius_px": r_px, "in_view": inside}
+
+
+# ---------------------------------------------------------------------------
+# Impacts in a sampled clip
+# ---------------------------------------------------------------------------
+def velocity_events(x, gravity, hz: float = 20.0, accel_tol: float | None = None) -> list[tuple[int, int]]:
+    """Sudden velocity changes of (T, 3) states sampled at ``hz``, as inclusive runs (k0, k1) of state
+    indices.
+
+    State k is flagged when the second difference x[k+1] - 2 x[k] + x[k-1] differs from
+    gravity * dt^2 by more than ``accel_tol`` metres. The default, 1.5 * |g| * dt^2, sits above
+    what steady contact produces (resting or rolling reads |g| dt^2; sliding friction adds a
+    little), so only impacts count: a velocity change of roughly 1.5 to 3 |g| dt (0.7 to 1.5 m/s
+    at 20 Hz, depending on where the impact falls between samples). Consecutive flagged states
+    are one event, since an impact between two samples shows in two second differences.
+    """
+    p = np.asarray(x, dtype=np.float64)
+    if p.ndim != 2 or p.shape[-1] != 3:
+        raise ValueError(f"velocity_events takes one (T, 3) trajectory, got shape {p.shape}")
+    g = np.asarray(gravity, dtype=np.float64).reshape(3)
+    dt = 1.0 / hz
+    if accel_tol is None:
+        accel_tol = 1.5 * np.linalg.norm(g) * dt * dt
+    if len(p) < 3:
+        return []
+    dev = np.linalg.norm(p[2:] - 2 * p[1:-1] + p[:-2] - g * dt * dt, axis=1)
+    flag = np.concatenate([[False], np.nan_to_num(dev, nan=0.0) > accel_tol, [False]])
+    edges = np.flatnonzero(np.diff(flag.astype(np.int8)))
+    return [(int(a) + 1, int(b)) for a, b in zip(edges[::2], edges[1::2])]
+
+
+def impact_point(p: np.ndarray, g: np.ndarray, k0: int, k1: int, dt: float) -> np.ndarray | None:
+    """Where the ballistic arcs before and after the event (k0, k1) come closest, or None without
+    enough samples on either side."""
+    T = len(p)
+    ia, ib = k0 - 2, k1 + 1  # arcs through (ia, ia + 1) and (ib, ib + 1)
+    if ia < 0 or ib + 1 > T - 1:
+        return None
+
+    def arc(i: int) -> tuple[np.ndarray, np.ndarray]:  # x(t) = A + B t + g t^2 / 2, t in seconds
+        ta, tb = i * dt, (i + 1) * dt
+        B = (p[i + 1] - p[i]) / dt - 0.5 * g * (ta + tb)
+        return p[i] - B * ta - 0.5 * g * ta * ta, B
+
+    A1, B1 = arc(ia)
+    A2, B2 = arc(ib)
+    dA, dB = A1 - A2, B1 - B2
+    den = float(dB @ dB)
+    if den <= 0 or not np.isfinite(den):
+        return None
+    t = float(np.clip(-(dA @ dB) / den, (k0 - 1) * dt, (k1 + 1) * dt))
+    return 0.5 * (A1 + A2) + 0.5 * (B1 + B2) * t + 0.5 * g * t * t
+
+
+def midair_events(x, gravity, radius: float, clearance, hz: float = 20.0, accel_tol: float | None = None,
+                  contact_tol: float = 1.0) -> list[tuple[tuple[int, int], bool]]:
+    """Each velocity-change event of (T, 3) states (``velocity_events``) and whether it happens with no
+    surface in reach: a bounce off nothing, or a turn in mid-air.
+
+    ``clearance`` maps (k, 3) centres to their (k,) distances from the scene (the mesh, the floor). An
+    event is at a surface when any of these has a clearance of at most (1 + ``contact_tol``) * radius
+    (2 radii by default): the impact point rebuilt from the ballistic arcs on either side, or a sampled
+    state within one step of the event, the latter with an extra half step of travel (0.5 * speed * dt)
+    since at 20 Hz the nearest sample can be several centimetres from the actual contact.
+    """
+    p = np.asarray(x, dtype=np.float64)
+    g = np.asarray(gravity, dtype=np.float64).reshape(3)
+    dt = 1.0 / hz
+    reach = (1.0 + contact_tol) * radius
+    speed = np.linalg.norm(np.diff(p, axis=0), axis=1) / dt
+    T = len(p)
+    out = []
+    for k0, k1 in velocity_events(p, g, hz, accel_tol):
+        a, b = max(k0 - 1, 0), min(k1 + 1, T - 1)
+        pts = [p[a:b + 1]]
+        vmax = np.nanmax(speed[max(a - 1, 0):min(b + 1, T - 1)])
+        imp = impact_point(p, g, k0, k1, dt)
+        if imp is not None:
+            pts.append(imp[None])
+        c = clearance(np.concatenate(pts))
+        limit = np.full(len(c), reach + 0.5 * dt * (vmax + np.linalg.norm(g) * dt))
+        if imp is not None:
+            limit[-1] = reach
+        out.append(((k0, k1), not bool(np.any(c <= limit))))
+    return out

@@ -227,7 +227,8 @@ def _shot(photo, **kw):
 def test_every_mode_runs_and_full_differs_from_off(tiny_models, tmp_path, monkeypatch):
     from bouncecomp.resim import resimulate
 
-    monkeypatch.setattr(resimulate, "ENERGY_ATOL", np.inf)  # the random G gains energy: show it anyway
+    monkeypatch.setattr(resimulate, "ENERGY_ATOL", np.inf)  # the random G gains energy and turns in mid-air:
+    monkeypatch.setattr(resimulate, "MIDAIR", False)  # show it anyway
     photo = _photo(tmp_path)
     off = _shot(photo, resim="off")
     full = _shot(photo, resim="full")

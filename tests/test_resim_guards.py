@@ -13,6 +13,7 @@ from bouncecomp.geometry import scene_geometry
 from bouncecomp.physics import Launch, simulate
 from bouncecomp.resim import resimulate as rs
 from bouncecomp.resim.clip import HZ, T
+from bouncecomp.trajectory import midair_events
 
 K = Intrinsics(fx=110.0, fy=110.0, cx=80.0, cy=60.0, width=160, height=120)
 CAMERA_HEIGHT = 1.2
@@ -147,27 +148,55 @@ def test_a_first_step_that_gains_energy_is_weighted_down_until_nothing_gains(sta
     np.testing.assert_array_equal(final.position[0], launch.position)
 
 
-def test_the_weights_fall_where_the_correction_gains_and_stay_whole_elsewhere():
-    """bounded_correction on a free flight over a floor plane: G's states are the true flight with a
-    blip of 20 cm up at state 12 alone. The weights fall around the blip, change by at most
-    WEIGHT_STEP from state to state, and stay 1 far from it; no interval gains. A correction that loses energy (a
-    flight 20% slower) is taken whole."""
-    g = np.array([0.0, 9.81, 0.0])
+def own_scene_midair(x, geo, radius):
+    """How many of the clip's velocity changes happen with no surface of its own scene in reach."""
+    return sum(off for _, off in midair_events(x, geo.gravity, radius, lambda q: rs._clearance(q, geo), HZ))
+
+
+def test_the_weights_fall_where_the_correction_gains_and_stay_whole_elsewhere(stand_ins):
+    """bounded_correction on a simulated throw: G's states are the simulation's with a blip of 20 cm up
+    at state 11 alone, in flight. The weights fall around the blip, change by at most WEIGHT_STEP from
+    state to state, and stay 1 far from it; no interval gains and nothing turns in mid-air. A
+    correction that agrees with the simulation is taken whole."""
+    cfg = config("full")
     z = room_depth()
-    geo = geometry(z)
-    launch = Launch(np.array([0.0, 0.3, 2.5]), np.array([0.3, -0.5, 0.2]), np.zeros(3))
-    t = np.arange(T)[:, None] / HZ
-    fly = launch.position + launch.velocity * t + 0.5 * g * np.minimum(t, 0.4) ** 2  # stays in the air
-    x_g = fly.copy()
-    x_g[12, 1] -= 0.2
-    x, w, _ = rs.bounded_correction(fly, x_g, launch, geo, 0.03)
-    assert gains(x, g, launch) <= rs.ENERGY_ATOL
-    assert w[12] < 1 and w[1] == 1 and w[-1] == 1
+    launch = Launch(np.array([0.0, 0.3, 2.5]), np.array([0.3, -3.0, 0.5]), np.zeros(3))  # lands at 0.8 s
+    _, sim, _, geo, _ = throw(cfg, z, launch, stand_ins)
+    g, r = np.array([0.0, 9.81, 0.0]), cfg.ball.radius
+    s1 = rs.network_states(sim)
+    x_g = s1.copy()
+    x_g[11, 1] -= 0.2
+    assert own_scene_midair(x_g, geo, r) > 0 and own_scene_midair(s1, geo, r) == 0  # the premise
+    x, w, _ = rs.bounded_correction(s1, x_g, launch, geo, r)
+    assert gains(x, g, launch) <= rs.ENERGY_ATOL and own_scene_midair(x, geo, r) == 0
+    assert w[11] < 1 and w[1] == 1 and w[-1] == 1
     assert np.abs(np.diff(w[1:])).max() <= rs.WEIGHT_STEP + 1e-12
-    np.testing.assert_allclose(x, fly + w[:, None] * (x_g - fly), atol=1e-12)
-    slow = launch.position + 0.8 * (fly - launch.position)
-    x, w, _ = rs.bounded_correction(fly, slow, launch, geo, 0.03)
-    assert (w == 1).all() and np.allclose(x[1:], slow[1:])
+    np.testing.assert_allclose(x, s1 + w[:, None] * (x_g - s1), atol=1e-12)
+    x, w, _ = rs.bounded_correction(s1, s1, launch, geo, r)
+    assert (w == 1).all() and np.allclose(x[1:], s1[1:])
+
+
+def test_a_correction_that_turns_in_mid_air_is_weighted_down_there(stand_ins, monkeypatch):
+    """G's states stop moving sideways at state 6, in flight: the ball loses energy (so the energy
+    bound lets it be) but turns with nothing in reach. The shown clip has no such turn; without the
+    mid-air rule it keeps it."""
+    cfg = config("full")
+    z = room_depth()
+    launch = Launch(np.array([0.0, 0.3, 2.5]), np.array([0.8, -0.5, 0.5]), np.zeros(3))
+
+    def stops_sideways(x):
+        out = x.copy()
+        out[6:, 0] = x[6, 0]
+        return out
+
+    stand_ins["G"] = stops_sideways
+    _, sim, final, geo, info = throw(cfg, z, launch, stand_ins)
+    r = cfg.ball.radius
+    assert own_scene_midair(stops_sideways(rs.network_states(sim)), geo, r) > 0  # the premise
+    assert own_scene_midair(rs.network_states(final), geo, r) == 0 and "smaller weight" in info["fallback"]
+    monkeypatch.setattr(rs, "MIDAIR", False)
+    _, _, final, geo, info = throw(cfg, z, launch, stand_ins)
+    assert own_scene_midair(rs.network_states(final), geo, r) > 0 and "fallback" not in info
 
 
 def test_a_correction_heading_out_through_an_open_edge_is_not_shown(stand_ins, monkeypatch):

@@ -106,21 +106,20 @@ def test_full_is_closer_to_the_truth_than_off_on_held_out_throws(held_out, model
 
     folder, s = held_out
     cfg = config_from_dict(load_manifest(folder)["config"])
-    off, full, fell = [], [], set()
+    off, full, dropped = [], [], 0
     for i in np.flatnonzero(s["ok"]):
-        fallbacks: set = set()
-        rows = run_methods(s, i, prior=np.zeros((T, 3)), equalise=None, regressions={}, synth_cfg=cfg, only={"Ours"},
-                           fallbacks=fallbacks)
+        rows = run_methods(s, i, prior=np.zeros((T, 3)), equalise=None, regressions={}, synth_cfg=cfg,
+                           only={"Ours", "DepNet"})
         gt = s["trajectory"][i].astype(np.float64)
         if np.isfinite(rows["Ours"]).all():
             off.append(tm.l2_3d(rows["Depth + fwdS."], gt))
             full.append(tm.l2_3d(rows["Ours"], gt))
-            if fallbacks:
-                fell.add(int(i))
+            # G's correction weighted to nothing: Ours is then DepNet, the simulation on H's depth.
+            dropped += bool(np.allclose(rows["Ours"], rows["DepNet"], atol=1e-6))
     assert len(full) >= 6
     assert np.mean(full) < np.mean(off)
     # On throws like those it was trained on, G's correction is physical often enough to be shown.
-    assert len(fell) <= len(full) // 3
+    assert dropped <= len(full) // 3
 
 
 def test_full_and_off_differ_and_seeds_decide_the_variant(held_out, models, tmp_path):

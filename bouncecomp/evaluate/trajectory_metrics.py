@@ -26,6 +26,8 @@ from typing import Any
 
 import numpy as np
 
+from ..trajectory import midair_events, velocity_events
+
 SCALE = {"l2_2d": 1e4, "l2_3d": 1e4, "perceptual": 1e2}
 """Factors Table 1 of the paper applies before printing; callers multiply."""
 
@@ -290,98 +292,22 @@ def penetration_rate(x: Any, radius: float, vertices: Any = None, faces: Any = N
     return float(np.mean(c < (1.0 - tol) * radius))
 
 
-def velocity_events(x: Any, gravity: Any, hz: float = 20.0, accel_tol: float | None = None) -> list[tuple[int, int]]:
-    """Sudden velocity changes, as inclusive runs (k0, k1) of state indices.
-
-    State k is flagged when the second difference x[k+1] - 2 x[k] + x[k-1] differs from
-    gravity * dt^2 by more than ``accel_tol`` metres. The default, 1.5 * |g| * dt^2, sits above
-    what steady contact produces (resting or rolling reads |g| dt^2; sliding friction adds a
-    little), so only impacts count: a velocity change of roughly 1.5 to 3 |g| dt (0.7 to 1.5 m/s
-    at 20 Hz, depending on where the impact falls between samples). Consecutive flagged states
-    are one event, since an impact between two samples shows in two second differences.
+def midair_bounce_rate(x: Any, gravity: Any, radius: float, vertices: Any = None, faces: Any = None,
+                       floor: Any = None, hz: float = 20.0, accel_tol: float | None = None,
+                       contact_tol: float = 1.0) -> tuple[float, int, int]:
+    """(rate, events, midair): of the velocity-change events (``trajectory.velocity_events``), how many
+    happen with no surface in reach (``trajectory.midair_events``), and their share (0.0 when there are
+    no events). Sum ``events`` and ``midair`` over samples to aggregate by event.
     """
     p = _traj(x)
     if p.ndim != 2:
         raise ValueError("velocity_events takes one (T, 3) trajectory")
-    g = np.asarray(gravity, dtype=np.float64).reshape(3)
-    dt = 1.0 / hz
-    if accel_tol is None:
-        accel_tol = 1.5 * np.linalg.norm(g) * dt * dt
-    if len(p) < 3:
-        return []
-    dev = np.linalg.norm(p[2:] - 2 * p[1:-1] + p[:-2] - g * dt * dt, axis=1)
-    flag = np.concatenate([[False], np.nan_to_num(dev, nan=0.0) > accel_tol, [False]])
-    runs, k = [], 0
-    while k < len(flag):
-        if flag[k]:
-            k1 = k
-            while k1 + 1 < len(flag) and flag[k1 + 1]:
-                k1 += 1
-            runs.append((k, k1))
-            k = k1 + 1
-        else:
-            k += 1
-    return runs
-
-
-def _impact_point(p: np.ndarray, g: np.ndarray, k0: int, k1: int, dt: float) -> np.ndarray | None:
-    """Where the ballistic arcs before and after an event come closest, or None without enough samples."""
-    T = len(p)
-    ia, ib = k0 - 2, k1 + 1  # arcs through (ia, ia + 1) and (ib, ib + 1)
-    if ia < 0 or ib + 1 > T - 1:
-        return None
-
-    def arc(i: int) -> tuple[np.ndarray, np.ndarray]:  # x(t) = A + B t + g t^2 / 2, t in seconds
-        ta, tb = i * dt, (i + 1) * dt
-        B = (p[i + 1] - p[i]) / dt - 0.5 * g * (ta + tb)
-        return p[i] - B * ta - 0.5 * g * ta * ta, B
-
-    A1, B1 = arc(ia)
-    A2, B2 = arc(ib)
-    dA, dB = A1 - A2, B1 - B2
-    den = float(dB @ dB)
-    if den <= 0 or not np.isfinite(den):
-        return None
-    t = float(np.clip(-(dA @ dB) / den, (k0 - 1) * dt, (k1 + 1) * dt))
-    return 0.5 * (A1 + A2) + 0.5 * (B1 + B2) * t + 0.5 * g * t * t
-
-
-def midair_bounce_rate(x: Any, gravity: Any, radius: float, vertices: Any = None, faces: Any = None,
-                       floor: Any = None, hz: float = 20.0, accel_tol: float | None = None,
-                       contact_tol: float = 1.0) -> tuple[float, int, int]:
-    """(rate, events, midair): of the velocity-change events (``velocity_events``), how many happen
-    with no surface in reach, and their share (0.0 when there are no events).
-
-    An event is at a surface when any of these has a clearance of at most (1 + ``contact_tol``) * radius
-    (2 radii by default): the impact point rebuilt from the ballistic arcs on either side, or a sampled
-    state within one step of the event, the latter with an extra half step of travel (0.5 * speed * dt)
-    since at 20 Hz the nearest sample can be several centimetres from the actual contact.
-    Sum ``events`` and ``midair`` over samples to aggregate by event.
-    """
-    p = _traj(x)
-    g = np.asarray(gravity, dtype=np.float64).reshape(3)
-    dt = 1.0 / hz
-    runs = velocity_events(p, g, hz, accel_tol)
-    if not runs:
+    flags = midair_events(p, gravity, radius, lambda q: surface_clearance(q, vertices, faces, floor), hz,
+                          accel_tol, contact_tol)
+    if not flags:
         return 0.0, 0, 0
-    reach = (1.0 + contact_tol) * radius
-    speed = np.linalg.norm(np.diff(p, axis=0), axis=1) / dt
-    T = len(p)
-    midair = 0
-    for k0, k1 in runs:
-        a, b = max(k0 - 1, 0), min(k1 + 1, T - 1)
-        pts = [p[a:b + 1]]
-        vmax = np.nanmax(speed[max(a - 1, 0):min(b + 1, T - 1)])
-        imp = _impact_point(p, g, k0, k1, dt)
-        if imp is not None:
-            pts.append(imp[None])
-        c = surface_clearance(np.concatenate(pts), vertices, faces, floor)
-        limit = np.full(len(c), reach + 0.5 * dt * (vmax + np.linalg.norm(g) * dt))
-        if imp is not None:
-            limit[-1] = reach
-        if not np.any(c <= limit):
-            midair += 1
-    return midair / len(runs), len(runs), midair
+    midair = sum(m for _, m in flags)
+    return midair / len(flags), len(flags), midair
 
 
 def outside_bounds(x: Any, lo: Any, hi: Any, margin: float = 0.0) -> np.ndarray | bool:

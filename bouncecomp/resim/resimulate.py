@@ -22,7 +22,7 @@ from ..depth.base import DepthMap
 from ..errors import BackendUnavailable, ShotError
 from ..geometry import SceneGeometry, Upright, scene_geometry
 from ..physics import Launch, World, simulate
-from ..trajectory import Trajectory
+from ..trajectory import Trajectory, midair_events
 from . import infer
 from .clip import HZ, T, ResimConfig, rescale_depth, rescale_depth_by_scale
 
@@ -34,6 +34,8 @@ states' weights may be (the blend bends over at least 1 / WEIGHT_STEP states).""
 ENERGY_ATOL = 0.01
 """J/kg (about a millimetre of height) an interval may have above the reference before it counts as a
 gain (``bounded_correction``), as in the evaluation's speed-gain test."""
+MIDAIR = True
+"""Whether ``bounded_correction`` also weights down a correction where it turns the ball in mid-air."""
 NAMES = {"G": "resim_G.safetensors", "H": "resim_H.safetensors"}
 
 
@@ -122,9 +124,12 @@ def bounded_correction(s1: np.ndarray, x_g: np.ndarray, launch: Launch, geo: Sce
     (the launch stays where it is) pushed out of the mesh (``push_out_of_mesh``, the simulation's state
     as the free reference). Every weight starts at 1. Wherever an interval has more energy than the
     launch or than the clip's own first interval (``energy_excess_of``, above ``atol`` J/kg), the weight
-    of its later state is lowered by ``step`` (of its earlier one once the later is the simulation's),
-    and neighbouring weights are held within ``step`` of each other so the blend bends smoothly; until
-    no interval gains. The simulation itself (every weight 0) gains nothing, so this ends.
+    of its later state is lowered by ``step`` (of its earlier one once the later is the simulation's);
+    so are the weights of the states where the ball's velocity changes with no surface of the scene
+    in reach (``trajectory.midair_events``: a bounce off nothing, a turn in the air; with ``MIDAIR``).
+    Neighbouring weights are held within ``step`` of each other so the blend bends smoothly. This goes
+    on until nothing gains or turns in mid-air; the simulation itself (every weight 0) does neither, and
+    every round lowers a weight, so it ends.
 
     Returns the states, their weights and how far each state after the launch was pushed out.
     """
@@ -139,6 +144,10 @@ def bounded_correction(s1: np.ndarray, x_g: np.ndarray, launch: Launch, geo: Sce
         excess = np.maximum(energy_excess_of(x, geo.gravity, launch), _excess_over_first(x, geo.gravity))
         bad = np.flatnonzero(excess > atol)
         lower = np.where(w[bad + 1] > 0, bad + 1, np.maximum(bad, 1))
+        if MIDAIR:
+            turns = [np.arange(max(k0, 1), k1 + 1) for (k0, k1), off in
+                     midair_events(x, geo.gravity, radius, lambda q: _clearance(q, geo), HZ) if off]
+            lower = np.concatenate([lower, *turns]).astype(int)
         lower = np.unique(lower[w[lower] > 0])
         if not len(lower):
             return x, w, moved
@@ -149,6 +158,16 @@ def bounded_correction(s1: np.ndarray, x_g: np.ndarray, launch: Launch, geo: Sce
         for t in range(len(w) - 2, 0, -1):
             w[t] = min(w[t], w[t + 1] + step)
         todo = np.flatnonzero(w != before)
+
+
+def _clearance(q: np.ndarray, geo: SceneGeometry) -> np.ndarray:
+    """(k,) distance of each of (k, 3) centres from the scene's mesh or its floor plane, whichever is nearer."""
+    from ..geometry import closest_points
+
+    d = closest_points(geo.vertices, geo.faces, q)[1]
+    if geo.floor is not None:
+        d = np.minimum(d, q @ geo.floor.normal + geo.floor.offset)
+    return d
 
 
 def _excess_over_first(x: np.ndarray, gravity: np.ndarray, tol: float = 0.05) -> np.ndarray:
@@ -311,8 +330,8 @@ def resimulate(cfg: ShotConfig, rgb: np.ndarray, Kw: Intrinsics, depth: DepthMap
     The returned trajectory starts exactly at ``launch.position``: when H's rescaled scene encloses
     the launch (its simulation would have to move the ball), the depth range is kept, and the push-out
     of G's states leaves the first one alone. In ``full``, G's correction is weighted state by state so
-    that the ball never gains energy over the launch's (0.5 |v0|^2 + |g| h0) or its first interval's
-    (``bounded_correction``); one that carries the ball out of the mesh's view, where the simulation
+    that the ball never gains energy over the launch's (0.5 |v0|^2 + |g| h0) or its first interval's,
+    nor changes its velocity away from any surface (``bounded_correction``); one that carries the ball out of the mesh's view, where the simulation
     on the same scene stays in, is dropped for that simulation; ``info`` says so.
 
     Returns the final trajectory (physics rate past 1.5 s), the geometry and depth
