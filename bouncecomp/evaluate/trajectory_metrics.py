@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from ..trajectory import midair_events, velocity_events
+from ..trajectory import midair_events, velocity_events  # noqa: F401 - velocity_events is this module's too
 
 SCALE = {"l2_2d": 1e4, "l2_3d": 1e4, "perceptual": 1e2}
 """Factors Table 1 of the paper applies before printing; callers multiply."""

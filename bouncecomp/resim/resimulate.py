@@ -331,8 +331,9 @@ def resimulate(cfg: ShotConfig, rgb: np.ndarray, Kw: Intrinsics, depth: DepthMap
     the launch (its simulation would have to move the ball), the depth range is kept, and the push-out
     of G's states leaves the first one alone. In ``full``, G's correction is weighted state by state so
     that the ball never gains energy over the launch's (0.5 |v0|^2 + |g| h0) or its first interval's,
-    nor changes its velocity away from any surface (``bounded_correction``); one that carries the ball out of the mesh's view, where the simulation
-    on the same scene stays in, is dropped for that simulation; ``info`` says so.
+    nor changes its velocity away from any surface (``bounded_correction``); one that carries the ball
+    out of the mesh's view, where the simulation on the same scene stays in, is dropped for that
+    simulation; ``info`` says so.
 
     Returns the final trajectory (physics rate past 1.5 s), the geometry and depth
     it lives in (the corrected ones, when H ran) and a record of what changed.
@@ -458,9 +459,7 @@ def _resimulate(cfg, rgb, Kw, depth, geo, launch, simulated, raw, upright, camer
     return corrected, geo1, depth1, info
 
 
-__all__ = ["ENERGY_ATOL", "MODES", "ResimModels", "bounce_states", "concat",
-           "continue_launch",
-           "correct_depth_range", "corrected_trajectory", "energy_excess_of", "load_models", "models_available",
-           "bounded_correction", "leaves_view", "network_states", "push_out_of_mesh", "rescale_depth", "rescale_depth_by_scale",
-           "rolling_orientation",
-           "resimulate", "starting_at", "update_trajectory"]
+__all__ = ["ENERGY_ATOL", "MIDAIR", "MODES", "WEIGHT_STEP", "ResimModels", "bounce_states", "bounded_correction",
+           "concat", "continue_launch", "correct_depth_range", "corrected_trajectory", "energy_excess_of",
+           "leaves_view", "load_models", "models_available", "network_states", "push_out_of_mesh", "rescale_depth",
+           "rescale_depth_by_scale", "resimulate", "rolling_orientation", "starting_at", "update_trajectory"]
