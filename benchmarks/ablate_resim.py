@@ -6,7 +6,9 @@ interval), the share of clips gaining energy (the evaluation's test) and of clip
 was not shown whole:
 
 - ``shipped``: every rule as shipped (``bounded_correction``: G's correction weighted state by state,
-  each weight lowered by ``WEIGHT_STEP`` where the clip would gain energy);
+  each weight lowered by ``WEIGHT_STEP`` where the clip would gain energy or turn in mid-air);
+- ``no mid-air rule``: the energy bound alone (``MIDAIR`` off); the variants below are this one with
+  one more change:
 - ``step 0.25``, ``step 0.05``: coarser and finer weight steps (neighbours kept as close);
 - ``step 1``: each state either G's or the simulation's;
 - ``no energy bound``: G's correction is shown whatever energy it gains (``ENERGY_ATOL`` infinite);
@@ -37,13 +39,14 @@ def variants():
     def at_mean(models, encoding, x, z):
         return update(models, encoding, x, 0.0)
 
+    plain = dict(shipped, MIDAIR=False)  # the energy bound alone: the rows after it vary that
     return {"shipped": (shipped, update),
-            "step 0.25": (dict(shipped, WEIGHT_STEP=0.25), update),
-            "step 0.05": (dict(shipped, WEIGHT_STEP=0.05), update),
-            "step 1": (dict(shipped, WEIGHT_STEP=1.0), update),
-            "no energy bound": (dict(shipped, ENERGY_ATOL=float("inf")), update),
-            "no mid-air rule": (dict(shipped, MIDAIR=False), update),
-            "z = 0": (shipped, at_mean)}
+            "no mid-air rule": (plain, update),
+            "step 0.25": (dict(plain, WEIGHT_STEP=0.25), update),
+            "step 0.05": (dict(plain, WEIGHT_STEP=0.05), update),
+            "step 1": (dict(plain, WEIGHT_STEP=1.0), update),
+            "no energy bound": (dict(plain, ENERGY_ATOL=float("inf")), update),
+            "z = 0": (plain, at_mean)}
 
 
 def main() -> None:

@@ -533,7 +533,8 @@ def segments_cross(vertices: np.ndarray, faces: np.ndarray, starts: np.ndarray, 
         qv = np.cross(tv, e1)
         v = (qv @ d) * inv
         t = np.einsum("ij,ij->i", e2, qv) * inv
-        out[i] = bool((ok & (u >= 0) & (v >= 0) & (u + v <= 1) & (t > 0) & (t <= 1)).any())
+        eps = 1e-9  # a way that crosses exactly on an edge between two triangles crosses one of them
+        out[i] = bool((ok & (u >= -eps) & (v >= -eps) & (u + v <= 1 + eps) & (t > 0) & (t <= 1)).any())
     return out
 
 

@@ -545,8 +545,8 @@ def markdown(result: dict) -> str:
         lines.append(f"| {m} | {cell(row, 'l2_2d')} | {cell(row, 'l2_3d')} | {cell(row, 'perceptual')} | "
                      f"{cell(row, 'first_bounce')} | {paper(m, 0)} / {paper(m, 1)} / {paper(m, 2)} |")
     ours = next(r for r in result["rows"] if r["method"] == "Ours")
-    fell = (f"Ours is the product's `--resim full`: where G's correction would gain the ball energy it is taken "
-            f"at a smaller weight, state by state; that (or another guard) happened on "
+    fell = (f"Ours is the product's `--resim full`: where G's correction would gain the ball energy or turn it "
+            f"in mid-air it is taken at a smaller weight, state by state; that (or another guard) happened on "
             f"{ours.get('fell_back', 0)} of {result['n']} samples.")
     lines += ["", _verdict(result), "", fell, "",
               "Plausibility against the true scene (rates; ground truth for reference)", "",

@@ -301,7 +301,7 @@ def midair_bounce_rate(x: Any, gravity: Any, radius: float, vertices: Any = None
     """
     p = _traj(x)
     if p.ndim != 2:
-        raise ValueError("velocity_events takes one (T, 3) trajectory")
+        raise ValueError("midair_bounce_rate takes one (T, 3) trajectory")
     flags = midair_events(p, gravity, radius, lambda q: surface_clearance(q, vertices, faces, floor), hz,
                           accel_tol, contact_tol)
     if not flags:

@@ -105,20 +105,17 @@ def energy_excess_of(x: np.ndarray, gravity: np.ndarray, launch: Optional[Launch
         return energy_excess(torch.as_tensor(x[None], dtype=torch.float64),
                              torch.as_tensor(np.asarray(gravity)[None], dtype=torch.float64))[0].numpy()
     x = np.asarray(x, dtype=np.float64)
-    g = float(np.linalg.norm(gravity))
-    up = -np.asarray(gravity, dtype=np.float64) / g
-    h = x @ up
-    v = np.diff(x, axis=0) * HZ
-    e = 0.5 * np.einsum("ij,ij->i", v, v) + g * 0.5 * (h[1:] + h[:-1])
+    e, h, g, up = _interval_energy(x, gravity)
     v0 = np.asarray(launch.velocity, dtype=np.float64)
     e0 = 0.5 * float(v0 @ v0) + g * float(np.asarray(launch.position, dtype=np.float64) @ up)
     return np.maximum(e - e0 - tol * abs(e0 - g * h.min()), 0.0)
 
 
 def bounded_correction(s1: np.ndarray, x_g: np.ndarray, launch: Launch, geo: SceneGeometry, radius: float,
-                       step: float = WEIGHT_STEP, atol: float = ENERGY_ATOL
+                       step: float = WEIGHT_STEP, atol: float = ENERGY_ATOL, midair: bool = MIDAIR
                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """G's correction of the simulation, weighted state by state so that the ball never gains energy.
+    """G's correction of the simulation, weighted state by state so that the ball neither gains energy
+    nor turns in mid-air.
 
     ``s1`` (T, 3) the simulation's 20 Hz states, ``x_g`` G's. State t is ``s1[t] + w[t] (x_g[t] - s1[t])``
     (the launch stays where it is) pushed out of the mesh (``push_out_of_mesh``, the simulation's state
@@ -126,14 +123,19 @@ def bounded_correction(s1: np.ndarray, x_g: np.ndarray, launch: Launch, geo: Sce
     launch or than the clip's own first interval (``energy_excess_of``, above ``atol`` J/kg), the weight
     of its later state is lowered by ``step`` (of its earlier one once the later is the simulation's);
     so are the weights of the states where the ball's velocity changes with no surface of the scene
-    in reach (``trajectory.midair_events``: a bounce off nothing, a turn in the air; with ``MIDAIR``).
+    in reach (``trajectory.midair_events``: a bounce off nothing, a turn in the air; with ``midair``).
     Neighbouring weights are held within ``step`` of each other so the blend bends smoothly. This goes
-    on until nothing gains or turns in mid-air; the simulation itself (every weight 0) does neither, and
-    every round lowers a weight, so it ends.
+    on until nothing gains or turns in mid-air, or the states that do already have weight 0 (the
+    simulation itself may gain by the tolerance); every round lowers a weight, so it ends.
 
     Returns the states, their weights and how far each state after the launch was pushed out.
     """
+    if step <= 0:
+        raise ValueError(f"the weight step must be positive, got {step}")
     d = x_g - s1
+    # Weights in whole steps (an integer count each), so that ten steps of 0.1 are exactly 0 and back 1.
+    top = math.ceil(1.0 / step - 1e-9)
+    level = np.full(len(s1), top)
     w = np.ones(len(s1))
     x, moved = np.empty_like(s1), np.zeros(len(s1) - 1)
     x[0] = launch.position
@@ -143,21 +145,22 @@ def bounded_correction(s1: np.ndarray, x_g: np.ndarray, launch: Launch, geo: Sce
                                                     geo.faces, radius, geo.floor)
         excess = np.maximum(energy_excess_of(x, geo.gravity, launch), _excess_over_first(x, geo.gravity))
         bad = np.flatnonzero(excess > atol)
-        lower = np.where(w[bad + 1] > 0, bad + 1, np.maximum(bad, 1))
-        if MIDAIR:
-            turns = [np.arange(max(k0, 1), k1 + 1) for (k0, k1), off in
+        lower = np.where(level[bad + 1] > 0, bad + 1, np.maximum(bad, 1))
+        if midair:
+            turns = [np.arange(k0, k1 + 1) for (k0, k1), off in
                      midair_events(x, geo.gravity, radius, lambda q: _clearance(q, geo), HZ) if off]
             lower = np.concatenate([lower, *turns]).astype(int)
-        lower = np.unique(lower[w[lower] > 0])
+        lower = np.unique(lower[level[lower] > 0])
         if not len(lower):
             return x, w, moved
-        before = w.copy()
-        w[lower] = np.maximum(w[lower] - step, 0.0)
-        for t in range(2, len(w)):
-            w[t] = min(w[t], w[t - 1] + step)
-        for t in range(len(w) - 2, 0, -1):
-            w[t] = min(w[t], w[t + 1] + step)
-        todo = np.flatnonzero(w != before)
+        before = level.copy()
+        level[lower] -= 1
+        for t in range(2, len(level)):
+            level[t] = min(level[t], level[t - 1] + 1)
+        for t in range(len(level) - 2, 0, -1):
+            level[t] = min(level[t], level[t + 1] + 1)
+        todo = np.flatnonzero(level != before)
+        w = np.minimum(level * step, 1.0)
 
 
 def _clearance(q: np.ndarray, geo: SceneGeometry) -> np.ndarray:
@@ -173,11 +176,18 @@ def _clearance(q: np.ndarray, geo: SceneGeometry) -> np.ndarray:
 def _excess_over_first(x: np.ndarray, gravity: np.ndarray, tol: float = 0.05) -> np.ndarray:
     """``energy_excess_of`` without a launch, in NumPy and shaped as with one: (T - 1,), 0 for the first
     interval (the reference)."""
-    g = float(np.linalg.norm(gravity))
-    h = x @ (-np.asarray(gravity, dtype=np.float64) / g)
-    v = np.diff(x, axis=0) * HZ
-    e = 0.5 * np.einsum("ij,ij->i", v, v) + g * 0.5 * (h[1:] + h[:-1])
+    e, h, g, _ = _interval_energy(x, gravity)
     return np.maximum(e - e[0] - tol * abs(e[0] - g * h.min()), 0.0)
+
+
+def _interval_energy(x: np.ndarray, gravity: np.ndarray) -> tuple[np.ndarray, np.ndarray, float, np.ndarray]:
+    """(T - 1,) mechanical energy per unit mass of each interval of (T, 3) 20 Hz states (its chord
+    velocity, the mean height of its ends along "up"), the (T,) heights, |g| and "up"."""
+    g = float(np.linalg.norm(gravity))
+    up = -np.asarray(gravity, dtype=np.float64) / g
+    h = x @ up
+    v = np.diff(x, axis=0) * HZ
+    return 0.5 * np.einsum("ij,ij->i", v, v) + g * 0.5 * (h[1:] + h[:-1]), h, g, up
 
 
 def bounce_states(x: np.ndarray, gravity: np.ndarray) -> np.ndarray:
@@ -423,12 +433,12 @@ def _resimulate(cfg, rgb, Kw, depth, geo, launch, simulated, raw, upright, camer
     x_g = update_trajectory(models, encoding, s1, float(rng.standard_normal()))
     if cfg.resim == "full":
         # The launch is where the user threw from: G keeps it, and the weighting never moves it.
-        x, w, moved = bounded_correction(s1, x_g, launch, geo1, cfg.ball.radius, WEIGHT_STEP, ENERGY_ATOL)
+        x, w, moved = bounded_correction(s1, x_g, launch, geo1, cfg.ball.radius, WEIGHT_STEP, ENERGY_ATOL, MIDAIR)
         if w.min() < 1.0:
             info["correction_weight_min"] = round(float(w.min()), 2)
-            info["fallback"] = (f"G's correction gains the ball energy: it is taken at a smaller weight where it "
-                                f"would (in full on {int((w[1:] == 1.0).sum())} of {len(w) - 1} states, down to "
-                                f"{w.min():.1f} of its size)")
+            info["fallback"] = (f"G's correction would gain the ball energy or turn it in mid-air: it is taken at a "
+                                f"smaller weight there (in full on {int((w[1:] == 1.0).sum())} of {len(w) - 1} "
+                                f"states, down to {w.min():g} of its size)")
     else:
         x = x_g.copy()
         x[0] = launch.position
