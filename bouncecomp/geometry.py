@@ -521,6 +521,7 @@ def segments_cross(vertices: np.ndarray, faces: np.ndarray, starts: np.ndarray, 
     F = np.asarray(faces)
     v0 = V[F[:, 0]]
     e1, e2 = V[F[:, 1]] - v0, V[F[:, 2]] - v0
+    eps = 1e-9  # a way that crosses exactly on an edge between two triangles crosses one of them
     out = np.zeros(len(starts), bool)
     for i, (a, b) in enumerate(zip(np.asarray(starts, dtype=np.float64), np.asarray(ends, dtype=np.float64))):
         d = b - a
@@ -533,7 +534,6 @@ def segments_cross(vertices: np.ndarray, faces: np.ndarray, starts: np.ndarray, 
         qv = np.cross(tv, e1)
         v = (qv @ d) * inv
         t = np.einsum("ij,ij->i", e2, qv) * inv
-        eps = 1e-9  # a way that crosses exactly on an edge between two triangles crosses one of them
         out[i] = bool((ok & (u >= -eps) & (v >= -eps) & (u + v <= 1 + eps) & (t > 0) & (t <= 1)).any())
     return out
 

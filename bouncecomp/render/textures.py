@@ -423,12 +423,12 @@ def _draw(pattern: str, color: tuple, secondary: tuple, width: int) -> dict:
 
 
 _TEXTURES: dict[tuple, BallTexture] = {}
+_TEXTURES_KEPT = 16
 
 
 def _texture_key(ball: Ball, width: int) -> tuple:
     """What a ball's maps depend on: its pattern, its two colours and the map's width."""
     return (ball.pattern, tuple(ball.color), tuple(ball.secondary_color), int(width))
-_TEXTURES_KEPT = 16
 
 
 def ball_texture(ball: Ball, width: int = TEXTURE_WIDTH, *, store=None) -> BallTexture:

@@ -20,7 +20,7 @@ from ..camera import Intrinsics
 from ..config import CameraSettings, ShotConfig
 from ..depth.base import DepthMap
 from ..errors import BackendUnavailable, ShotError
-from ..geometry import SceneGeometry, Upright, scene_geometry
+from ..geometry import SceneGeometry, Upright, closest_points, scene_geometry, segments_cross
 from ..physics import Launch, World, simulate
 from ..trajectory import Trajectory, midair_events
 from . import infer
@@ -136,11 +136,11 @@ def bounded_correction(s1: np.ndarray, x_g: np.ndarray, launch: Launch, geo: Sce
     # Weights in whole steps (an integer count each), so that ten steps of 0.1 are exactly 0 and back 1.
     top = math.ceil(1.0 / step - 1e-9)
     level = np.full(len(s1), top)
-    w = np.ones(len(s1))
     x, moved = np.empty_like(s1), np.zeros(len(s1) - 1)
     x[0] = launch.position
     todo = np.arange(1, len(s1))  # the states whose weight changed: only they are pushed out again
     while True:
+        w = np.minimum(level * step, 1.0)
         x[todo], moved[todo - 1] = push_out_of_mesh(s1[todo] + w[todo, None] * d[todo], s1[todo], geo.vertices,
                                                     geo.faces, radius, geo.floor)
         excess = np.maximum(energy_excess_of(x, geo.gravity, launch), _excess_over_first(x, geo.gravity))
@@ -160,13 +160,10 @@ def bounded_correction(s1: np.ndarray, x_g: np.ndarray, launch: Launch, geo: Sce
         for t in range(len(level) - 2, 0, -1):
             level[t] = min(level[t], level[t + 1] + 1)
         todo = np.flatnonzero(level != before)
-        w = np.minimum(level * step, 1.0)
 
 
 def _clearance(q: np.ndarray, geo: SceneGeometry) -> np.ndarray:
     """(k,) distance of each of (k, 3) centres from the scene's mesh or its floor plane, whichever is nearer."""
-    from ..geometry import closest_points
-
     d = closest_points(geo.vertices, geo.faces, q)[1]
     if geo.floor is not None:
         d = np.minimum(d, q @ geo.floor.normal + geo.floor.offset)
@@ -250,8 +247,6 @@ def push_out_of_mesh(pos: np.ndarray, free: np.ndarray, vertices: np.ndarray, fa
     (n, 3) positions in camera metres -> the corrected (n, 3) positions and the (n,) distance each
     was moved (metres).
     """
-    from ..geometry import closest_points, segments_cross
-
     out = np.array(pos, dtype=np.float64)
     closest, dist, tri = closest_points(vertices, faces, out)
     corners = np.asarray(vertices, dtype=np.float64)[np.asarray(faces)[tri]]
