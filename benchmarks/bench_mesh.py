@@ -118,8 +118,9 @@ def main() -> None:
     print()
     for mesh, r in rows.items():
         if r:
-            print(f"{mesh}: median {np.median([x[0] for x in r]):.0f} ms, distance median {np.median([x[1] for x in r]):.1f} "
-                  f"p99 {np.median([x[2] for x in r]):.1f} mm, L2 3D median {np.median([v for x in r for v in x[3]]):.1f}")
+            ms, dist, p99 = (np.median([x[k] for x in r]) for k in range(3))
+            l2 = np.median([v for x in r for v in x[3]])
+            print(f"{mesh}: median {ms:.0f} ms, distance median {dist:.1f} p99 {p99:.1f} mm, L2 3D median {l2:.1f}")
 
 
 if __name__ == "__main__":

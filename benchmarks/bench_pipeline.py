@@ -104,7 +104,8 @@ def run(args: list[str], cache: Path) -> tuple[float, float, str]:
         r.join()
     p.returncode = os.waitstatus_to_exitcode(status)
     if p.returncode:
-        raise SystemExit(f"failed ({p.returncode}): {' '.join(args)}\n{streams['err'].decode(errors='replace')[-2000:]}")
+        err = streams['err'].decode(errors='replace')[-2000:]
+        raise SystemExit(f"failed ({p.returncode}): {' '.join(args)}\n{err}")
     return wall, usage.ru_maxrss / 1024.0, streams["out"].decode()
 
 
@@ -114,8 +115,8 @@ def shot(photo: Path, out: Path, cache: Path, *extra: str) -> tuple[float, float
 
 
 def has_option(name: str) -> bool:
-    help_text = subprocess.run([*_cli(), "render", "--help"], capture_output=True, text=True, env=_env(Path("/nonexistent")),
-                               cwd=REPO).stdout
+    help_text = subprocess.run([*_cli(), "render", "--help"], capture_output=True, text=True,
+                               env=_env(Path("/nonexistent")), cwd=REPO).stdout
     return name in help_text
 
 

@@ -35,7 +35,8 @@ class Intrinsics:
 
     @classmethod
     def from_focal(cls, width: int, height: int, focal_px: float, *, source: str = "focal-px") -> "Intrinsics":
-        return cls(float(focal_px), float(focal_px), (width - 1) / 2.0, (height - 1) / 2.0, int(width), int(height), source)
+        return cls(float(focal_px), float(focal_px), (width - 1) / 2.0, (height - 1) / 2.0, int(width), int(height),
+                   source)
 
     @property
     def fov_deg(self) -> float:

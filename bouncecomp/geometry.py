@@ -100,7 +100,8 @@ def grid_stride(width: int, height: int, max_triangles: int) -> int:
     return max(1, math.ceil(math.sqrt(width * height / cells)))
 
 
-def grid_mesh(z: np.ndarray, valid: np.ndarray, K: Intrinsics, settings: GeometrySettings) -> tuple[np.ndarray, np.ndarray, int]:
+def grid_mesh(z: np.ndarray, valid: np.ndarray, K: Intrinsics, settings: GeometrySettings
+              ) -> tuple[np.ndarray, np.ndarray, int]:
     """(H, W) depth in metres -> vertices (n, 3), faces (m, 3), stride.
 
     Neighbouring grid samples are joined into two triangles per cell. A triangle

@@ -112,7 +112,8 @@ def resolve_throw(throw: Throw, K: Intrinsics, depth_z: np.ndarray, ball: Ball,
     if throw.start_point is not None:
         start = np.asarray(throw.start_point, dtype=np.float64)
         if start[2] <= ball.radius:
-            raise InputError(f"--start-point must be in front of the camera (z > {ball.radius:.3f} m), got z = {start[2]}")
+            raise InputError(f"--start-point must be in front of the camera (z > {ball.radius:.3f} m), "
+                             f"got z = {start[2]}")
     else:
         if throw.start_uv is not None:
             u, v = throw.start_uv

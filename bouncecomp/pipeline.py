@@ -60,7 +60,8 @@ class Shot:
     simulated_frames: Trajectory
     """The uncorrected trajectory sampled at the output fps."""
     ball: list[BallCrop] = field(default_factory=list)
-    """Per output frame, the rendered window the ball touches (full frames would not fit in memory for long 4K shots)."""
+    """Per output frame, the rendered window the ball touches (full frames would not fit in memory for long 4K
+    shots)."""
     shadow: list[ShadowCrop] = field(default_factory=list)
     """Per output frame, the shadow matte over the window it touches (empty crops when shadows are off)."""
     lighting: Optional[LightRig] = None

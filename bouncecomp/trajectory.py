@@ -52,8 +52,8 @@ class Trajectory:
         tq = t0 + np.arange(n) / fps
         tq = np.minimum(tq, self.t[-1])
         return Trajectory(tq, interpolate_positions(self.t, self.position, self.contacts, tq),
-                          interpolate_orientations(self.t, self.orientation, tq), _contacts_at(self.t, self.contacts, tq),
-                          dict(self.meta, resampled_fps=fps))
+                          interpolate_orientations(self.t, self.orientation, tq),
+                          _contacts_at(self.t, self.contacts, tq), dict(self.meta, resampled_fps=fps))
 
     def frames(self, fps: float, duration: float) -> "Trajectory":
         """The clip's frames as editors count them: round(duration * fps) of them (at least one), frame k

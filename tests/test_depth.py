@@ -577,8 +577,8 @@ def test_real_nyu_depth_loads_with_sensible_range(depth_png, caplog):
     assert 0.3 < float(z[valid].min()) and float(z[valid].max()) < 10.5  # Kinect range
     assert np.isfinite(z).all()
 
-    rgb = cv2.cvtColor(cv2.imread(str(depth_png.with_name(depth_png.name.replace("depth_", "rgb_")).with_suffix(".jpg"))),
-                       cv2.COLOR_BGR2RGB)
+    rgb_path = depth_png.with_name(depth_png.name.replace("depth_", "rgb_")).with_suffix(".jpg")
+    rgb = cv2.cvtColor(cv2.imread(str(rgb_path)), cv2.COLOR_BGR2RGB)
     K = Intrinsics(518.8579, 519.46961, 325.58245, 253.73617, 640, 480, "focal-px")
     with caplog.at_level(logging.WARNING, logger="bouncecomp"):
         dm = get_backend(DepthSettings(backend="file", path=str(depth_png))).estimate(rgb, K, CameraSettings())

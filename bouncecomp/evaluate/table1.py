@@ -501,7 +501,8 @@ def _summarise(per, settings: EvalSettings, *, n: int, skipped: int, folder: Pat
                                       "reach; outside_room = share of balls ending outside the room; speed_gain = "
                                       "share of trajectories gaining mechanical energy"},
             "settings": {"perceptual_every": settings.perceptual_every, "n_boot": settings.n_boot,
-                         "limit": settings.limit, "scene": settings.scene, "z": "G's noise from each sample's seed, as the product draws it"},
+                         "limit": settings.limit, "scene": settings.scene,
+                         "z": "G's noise from each sample's seed, as the product draws it"},
             "seconds": round(seconds, 1)}
 
 
