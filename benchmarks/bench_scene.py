@@ -72,15 +72,21 @@ METHODS = {
     "learned, traj (G only)": dict(backend="learned", resim="traj"),
     "learned, holes": dict(backend="learned", resim="off", fill_behind=False),
     "learned, full, holes": dict(backend="learned", resim="full", fill_behind=False),
+    "learned, true gravity": dict(backend="learned", resim="off", true_gravity=True),
+    "learned, full, true gravity": dict(backend="learned", resim="full", true_gravity=True),
     "prior": dict(backend="prior", resim="off"),
     "true depth, lines": dict(backend="file", resim="off", true=True),
     "true depth as an estimate": dict(backend="true-as-estimate", resim="off", scale="network", true=True),
+    "true depth as an estimate, true gravity": dict(backend="true-as-estimate", resim="off", scale="network",
+                                                    true=True, true_gravity=True),
 }
-"""The last two rows are controls, not methods: the true depth itself, once with the floor search the
-lines guide (the reference searches around the camera's axis, so its floor differs by a degree or so) and
-once handed to the scene stage as if a network had estimated it (the upright floor, the remap and the
+"""The last rows are controls, not methods: the true depth itself, once with the floor search the lines
+guide (the reference searches around the camera's axis, so its floor differs by a degree or so) and once
+handed to the scene stage as if a network had estimated it (the upright floor, the remap and the
 standing-on-the-floor correction all run; the network's scale, which is the true one here). The first
-says how far the throws move when only the floor's fit changes: the noise floor of the L2 column."""
+says how far the throws move when only the floor's fit changes: the noise floor of the L2 column. The
+"true gravity" rows are given the true floor's pitch and roll as a user gives --pitch and --roll: the
+difference to the same row without says what the lines' error costs."""
 
 
 def _true_as_estimate(settings):
@@ -102,12 +108,18 @@ def angle(a, b) -> float:
 
 
 def nyu_views(folder):
-    from bouncecomp.camera import unproject_depth
+    """The NYU frames with their true floor as the shots see it: a shot is given the focal length only
+    and puts the principal point at the image's centre, 6 and 14 px from the Kinect camera's, so the
+    reference throws unproject the Kinect depth that way too. The true down is that depth's floor in
+    the same frame; measured in the Kinect's own frame instead, the lines' error read 1.1-1.3 degrees
+    smaller than what the physics meets."""
+    from bouncecomp.camera import Intrinsics, unproject_depth
     from bouncecomp.evaluate.depth_eval import nyu_frames
     from bouncecomp.geometry import find_floor
 
     for name, rgb, gt, K in nyu_frames(folder):
-        pts = unproject_depth(gt.astype(np.float32), K)[gt > 0]
+        shot_K = Intrinsics.from_focal(K.width, K.height, K.fx, source="focal-px")
+        pts = unproject_depth(gt.astype(np.float32), shot_K)[gt > 0]
         floor = find_floor(pts, np.array([0.0, math.cos(0.25), math.sin(0.25)]), seed=0)
         yield name, rgb, gt.astype(np.float32), K, -floor.normal, floor.offset
 
@@ -138,6 +150,7 @@ def box_views(n, seed):
 def run_view(tmp: Path, methods: list[str], throws: list[tuple], name, rgb, gt, K, down, height) -> dict:
     import cv2
 
+    from bouncecomp.calibrate import angles_from_down
     from bouncecomp.config import CameraSettings, DepthSettings, GeometrySettings, ShotConfig, Throw
     from bouncecomp.errors import BouncecompError
     from bouncecomp.evaluate import trajectory_metrics as tm
@@ -172,6 +185,9 @@ def run_view(tmp: Path, methods: list[str], throws: list[tuple], name, rgb, gt, 
     for method in methods:
         m = METHODS[method]
         cam = replace(base.camera, calibrate=m.get("calibrate", True))
+        if m.get("true_gravity"):  # the true floor's pitch and roll, given as a user gives them
+            pitch, roll = angles_from_down(down)
+            cam = replace(cam, pitch=pitch, roll=roll)
         geo_s = GeometrySettings(**{k: m[k] for k in ("scale", "fill_behind") if k in m})
         row = {"l2_3d": [], "landing": []}
         for throw, gt_x, gt_g in refs:
