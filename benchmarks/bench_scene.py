@@ -111,7 +111,7 @@ def nyu_views(folder):
     """The NYU frames with their true floor as the shots see it: a shot is given the focal length only
     and puts the principal point at the image's centre, 6 and 14 px from the Kinect camera's, so the
     reference throws unproject the Kinect depth that way too. The true down is that depth's floor in
-    the same frame; measured in the Kinect's own frame instead, the lines' error read 1.1-1.3 degrees
+    the same frame; measured in the Kinect's own frame instead, the lines' error read 0.6-1.1 degrees
     smaller than what the physics meets."""
     from bouncecomp.camera import Intrinsics, unproject_depth
     from bouncecomp.evaluate.depth_eval import nyu_frames
