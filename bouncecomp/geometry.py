@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import logging
 import math
+import zlib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Optional
@@ -548,15 +549,10 @@ def closest_points(vertices: np.ndarray, faces: np.ndarray, points: np.ndarray
     nearest vertex bounds the distance, so only faces whose bounding box lies within that bound are
     tested, with the closest-point-on-triangle regions of Ericson's Real-Time Collision Detection (5.1.5).
     """
-    V = np.asarray(vertices, dtype=np.float64)
-    F = np.asarray(faces)
+    V, tri, lo, hi, lo_c, hi_c, vv = _triangle_boxes(vertices, faces)
     P = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-    tri = V[F]
-    lo, hi = tri.min(axis=1), tri.max(axis=1)
     # The nearest vertex bounds the distance (a few points against every vertex: a brute force is cheap).
-    bound = np.sqrt(np.min((np.einsum("ij,ij->i", V, V)[None, :] - 2 * P @ V.T
-                            + np.einsum("ij,ij->i", P, P)[:, None]), axis=1).clip(0)) + 1e-9
-    lo_c, hi_c = [np.ascontiguousarray(lo[:, k]) for k in range(3)], [np.ascontiguousarray(hi[:, k]) for k in range(3)]
+    bound = np.sqrt(np.min((vv[None, :] - 2 * P @ V.T + np.einsum("ij,ij->i", P, P)[:, None]), axis=1).clip(0)) + 1e-9
     out_c, out_d, out_f = np.empty_like(P), np.empty(len(P)), np.empty(len(P), dtype=np.int64)
     for i, p in enumerate(P):
         r = bound[i]
@@ -573,6 +569,39 @@ def closest_points(vertices: np.ndarray, faces: np.ndarray, points: np.ndarray
         j = int(np.argmin(d2))
         out_c[i], out_d[i], out_f[i] = c[j], math.sqrt(d2[j]), cand[j]
     return out_c, out_d, out_f
+
+
+_BOXES: list = []
+"""The last two meshes' ``_triangle_boxes``, newest first: (key, boxes)."""
+
+
+def _triangle_boxes(vertices: np.ndarray, faces: np.ndarray) -> tuple:
+    """What ``closest_points`` needs of a mesh before any query: the float64 vertices, the (m, 3, 3)
+    triangles, their bounding boxes (as (m, 3) arrays and as contiguous columns) and |v|^2 per vertex.
+
+    A re-simulation asks about the same mesh twenty times or more, a few states at a time, and making
+    these took three quarters of each call; the last two meshes' are kept. The key is the mesh's
+    contents (a CRC-32 of its bytes, with shapes and types), not the arrays' identity, so a mesh
+    changed in place, or a new one at a freed address, is never answered from another's boxes. The
+    arrays are the same as made afresh, so the answers are too, bit for bit.
+    """
+    V = np.ascontiguousarray(vertices, dtype=np.float64)
+    F = np.ascontiguousarray(faces)
+    key = (V.shape, F.shape, F.dtype.str, zlib.crc32(F, zlib.crc32(V)))
+    for i, (k, boxes) in enumerate(_BOXES):
+        if k == key:
+            _BOXES.insert(0, _BOXES.pop(i))
+            return boxes
+    V, F = V.copy(), F.copy()  # the caller's arrays stay theirs (and writeable)
+    tri = V[F]
+    lo, hi = tri.min(axis=1), tri.max(axis=1)
+    boxes = (V, tri, lo, hi, [np.ascontiguousarray(lo[:, k]) for k in range(3)],
+             [np.ascontiguousarray(hi[:, k]) for k in range(3)], np.einsum("ij,ij->i", V, V))
+    for a in (V, tri, lo, hi, *boxes[4], *boxes[5], boxes[6]):
+        a.flags.writeable = False  # shared between calls: nobody may change them
+    _BOXES.insert(0, (key, boxes))
+    del _BOXES[2:]
+    return boxes
 
 
 def _closest_on_triangles(p: np.ndarray, tri: np.ndarray) -> np.ndarray:

@@ -104,6 +104,36 @@ def test_closest_points_are_exact_against_a_dense_sampling_and_trimesh():
         assert w.min() > -1e-9 and w.sum() < 1 + 1e-9
 
 
+
+def test_closest_points_answers_from_kept_boxes_as_afresh_and_never_for_a_changed_mesh():
+    import trimesh
+
+    from bouncecomp import geometry
+    from bouncecomp.geometry import closest_points
+
+    rng = np.random.default_rng(5)
+    mesh = trimesh.creation.icosphere(subdivisions=2, radius=1.0)
+    V = mesh.vertices + rng.normal(0, 0.03, mesh.vertices.shape)
+    F = np.array(mesh.faces)
+    P = rng.normal(0, 1.0, (12, 3))
+    geometry._BOXES.clear()
+    first = closest_points(V, F, P)
+    again = closest_points(V, F, P)  # from the kept boxes
+    for a, b in zip(first, again):
+        assert np.array_equal(a, b)
+    assert len(geometry._BOXES) == 1 and V.flags.writeable and F.flags.writeable  # the caller's arrays
+    # The same mesh changed in place (same arrays, same shapes) is a new mesh: answered afresh.
+    V += np.array([0.0, 0.0, 0.5])
+    moved = closest_points(V, F, P)
+    geometry._BOXES.clear()
+    assert np.array_equal(moved[1], closest_points(V, F, P)[1])
+    assert not np.allclose(moved[1], first[1])
+    # At most two meshes are kept: a third pushes out the one asked about longest ago.
+    kept = geometry._BOXES[0][1]
+    closest_points(V * 2.0, F, P)
+    closest_points(V * 3.0, F, P)
+    assert len(geometry._BOXES) == 2 and all(b is not kept for _, b in geometry._BOXES)
+
 def _wall_and_pole(K, wall=3.0, pole=2.0, columns=(150, 171)):
     """A level camera 1.5 m above a floor that ends at a wall ``wall`` m away, a pole ``pole`` m away
     standing on the floor in the given pixel columns (its front face, fronto-parallel)."""
