@@ -12,7 +12,11 @@ was not shown whole:
 - ``step 0.25``, ``step 0.05``: coarser and finer weight steps (neighbours kept as close);
 - ``step 1``: each state either G's or the simulation's;
 - ``no energy bound``: G's correction is shown whatever energy it gains (``ENERGY_ATOL`` infinite);
-- ``z = 0``: G's noise input at its mean instead of one seeded draw.
+- ``z = 0``: G's noise input at its mean instead of one seeded draw;
+- ``no H``: every rule as shipped, but H's range is the estimate's own (the scene is not rescaled):
+  what H adds to the full method;
+- ``H's scale whole``: the scene H rescaled is rebuilt at the network's scale (H's), not the shot's
+  scale rule (``blend`` takes the geometric mean of H's camera height and the default one).
 
     .venv/bin/python benchmarks/ablate_resim.py --data DIR [--split test] [--limit 500] [--scene product]
 """
@@ -39,6 +43,14 @@ def variants():
     def at_mean(models, encoding, x, z):
         return update(models, encoding, x, 0.0)
 
+    def own_range(models, encoding, z0, valid, x0):
+        return float(z0.min()), float(z0.max())  # rescale_depth(_by_scale) maps this range onto itself
+
+    build = rs.scene_geometry
+
+    def at_network_scale(*args, **kwargs):
+        return build(*args, **{**kwargs, "scale": "network"})
+
     plain = dict(shipped, MIDAIR=False)  # the energy bound alone: the rows after it vary that
     return {"shipped": (shipped, update),
             "no mid-air rule": (plain, update),
@@ -46,7 +58,9 @@ def variants():
             "step 0.05": (dict(plain, WEIGHT_STEP=0.05), update),
             "step 1": (dict(plain, WEIGHT_STEP=1.0), update),
             "no energy bound": (dict(plain, ENERGY_ATOL=float("inf")), update),
-            "z = 0": (plain, at_mean)}
+            "z = 0": (plain, at_mean),
+            "no H": (shipped, update, own_range),
+            "H's scale whole": (shipped, update, rs.correct_depth_range, at_network_scale)}
 
 
 def main() -> None:
@@ -72,13 +86,19 @@ def main() -> None:
         keep = keep[:args.limit]
     synth_cfg = config_from_dict(load_manifest(args.data)["config"])
     out = {}
-    for name, (constants, update) in variants().items():
+    for name, (constants, update, *h) in variants().items():
         if args.only and name not in args.only.split(";"):
             continue
-        saved = {k: getattr(rs, k) for k in constants} | {"update_trajectory": rs.update_trajectory}
+        saved = {k: getattr(rs, k) for k in constants} | {"update_trajectory": rs.update_trajectory,
+                                                           "correct_depth_range": rs.correct_depth_range,
+                                                           "scene_geometry": rs.scene_geometry}
         for k, v in constants.items():
             setattr(rs, k, v)
         rs.update_trajectory = update
+        if h:
+            rs.correct_depth_range = h[0]
+        if len(h) > 1:
+            rs.scene_geometry = h[1]
         try:
             l2, gain, fell = [], [], 0
             for i in keep:

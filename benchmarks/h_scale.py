@@ -1,0 +1,66 @@
+"""How much H's depth range corrects the estimate's scale, on a validation split.
+
+For each sample, the scale a shot takes from a range (``clip.rescale_depth_by_scale``: the one factor
+that best maps the estimate's [min, max] onto the range) is worked out for H's range and for the
+true depth's; printed per folder: H's loss and that of keeping the estimate's own range (H's
+training loss, m^2), the median |log| of the scale error of the estimate as it is and after H, and
+how well H's scale follows the true one (correlation of the logs).
+
+    .venv/bin/python benchmarks/h_scale.py --data DIR [--data DIR ...] [--split val] [--scene product]
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(REPO))
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--data", required=True, type=Path, action="append")
+    ap.add_argument("--split", default="val")
+    ap.add_argument("--scene", default="product", help="raw or product: which annotation")
+    args = ap.parse_args()
+
+    import torch
+
+    from bouncecomp import weights
+    from bouncecomp.resim import nets
+    from bouncecomp.resim.clip import ResimConfig
+    from bouncecomp.training.resim import resim_split
+
+    root = weights.models_dir()
+    cfg = ResimConfig(**weights.read_card("resim", root)["config"])
+    G, H = nets.TrajectoryUpdate(cfg), nets.DepthCorrection(cfg)
+    for net, name in ((G, "resim_G"), (H, "resim_H")):
+        state = weights.load_safetensors(root / f"{name}.safetensors")
+        net.load_state_dict({k: torch.as_tensor(v) for k, v in state.items()})
+        net.eval()
+    for folder in args.data:
+        v = resim_split(folder, args.split, scene=args.scene)
+        with torch.no_grad():
+            image, x0 = torch.as_tensor(v.image), torch.as_tensor(v.x0)
+            g = G(image, x0, torch.zeros(len(x0), 1))
+            pred = H(image, torch.as_tensor(v.depth_stats), g).numpy().astype(np.float64)
+        own = np.exp(v.depth_stats[:, -2:].astype(np.float64))  # the estimate's own log min and max
+        true = v.z_range.astype(np.float64)
+        lo, hi = own[:, 0], own[:, 1]
+
+        def scale(r):
+            return (lo * r[:, 0] + hi * r[:, 1]) / (lo * lo + hi * hi)
+
+        k_true, k_h = scale(true), scale(pred)
+        loss = lambda r: float(((r - true) ** 2).mean())  # noqa: E731
+        print(f"{folder.name} ({len(true)} {args.split} samples): H's loss {loss(pred):.3f} (own range "
+              f"{loss(own):.3f}); scale error, median |log|: {np.median(np.abs(np.log(k_true))):.3f} as "
+              f"estimated, {np.median(np.abs(np.log(k_true / k_h))):.3f} after H; "
+              f"r(log H's scale, log true) {np.corrcoef(np.log(k_h), np.log(k_true))[0, 1]:.2f}")
+
+
+if __name__ == "__main__":
+    main()
