@@ -85,6 +85,29 @@ def test_the_launch_stays_where_it_was_thrown_from_when_the_corrected_room_enclo
         assert np.array_equal(final.position[0], launch.position)
 
 
+def test_a_rescaled_scene_whose_floor_search_misses_the_floor_is_not_used(stand_ins, monkeypatch):
+    """H rescales the room by 10%, and the floor search of the rescaled map finds no floor (a stand-in
+    for a small floor at the edge of its thresholds: product10k's test sample 182 fell 10 m so).
+    A scale cannot take a floor away: the shot's scene, with its floor, is kept."""
+    from dataclasses import replace
+
+    build = rs.scene_geometry
+    monkeypatch.setattr(rs, "scene_geometry", lambda *a, **k: replace(build(*a, **k), floor=None))
+    cfg = config("depth")
+    z = room_depth()
+    launch = Launch(np.array([0.0, 0.0, 2.5]), np.array([0.2, 0.0, 0.3]), np.zeros(3))
+    _, sim, final, geo1, info = throw(cfg, z, launch, stand_ins, (float(z.min()) * 1.1, float(z.max()) * 1.1))
+    assert "no floor is found in the rescaled depth" in info["depth_range"]
+    assert geo1.floor is not None and np.array_equal(geo1.vertices, geometry(z).vertices)
+    assert np.array_equal(final.position, sim.position)
+    assert final.position[:, 1].max() < CAMERA_HEIGHT  # y is down: the ball stays above the floor
+    # Without the stand-in the rescaled room keeps its floor and is used.
+    monkeypatch.setattr(rs, "scene_geometry", build)
+    _, _, _, geo1, info = throw(cfg, z, launch, stand_ins, (float(z.min()) * 1.1, float(z.max()) * 1.1))
+    assert "depth_range" not in info and geo1.floor is not None and not np.array_equal(geo1.vertices,
+                                                                                       geometry(z).vertices)
+
+
 def test_push_out_never_moves_the_first_state_even_inside_the_mesh(stand_ins):
     """The launch sits 1 cm off the floor, well within the ball's radius: a push-out of state 0
     would lift it; it is the launch, so it stays, and only the later states are pushed out."""

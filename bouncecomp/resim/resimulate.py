@@ -333,7 +333,8 @@ def resimulate(cfg: ShotConfig, rgb: np.ndarray, Kw: Intrinsics, depth: DepthMap
     already made it (else it runs here).
 
     The returned trajectory starts exactly at ``launch.position``: when H's rescaled scene encloses
-    the launch (its simulation would have to move the ball), the depth range is kept, and the push-out
+    the launch (its simulation would have to move the ball), the depth range is kept (as it is when
+    the rescaled scene shows no floor where the shot's scene has one), and the push-out
     of G's states leaves the first one alone. In ``full``, G's correction is weighted state by state so
     that the ball never gains energy over the launch's (0.5 |v0|^2 + |g| h0) or its first interval's,
     nor changes its velocity away from any surface (``bounded_correction``); one that carries the ball
@@ -402,6 +403,11 @@ def _resimulate(cfg, rgb, Kw, depth, geo, launch, simulated, raw, upright, camer
                                    g=cfg.physics.gravity, seed=cfg.seed, upright=upright, measured=False,
                                    scale=cfg.geometry.scale,
                                    camera_height=cfg.camera.height_or_default)
+            if geo_c.floor is None and geo.floor is not None:
+                # A change of scale cannot take the floor away: the floor search missed it on the rescaled
+                # map (a small floor at the edge of its thresholds), and in a scene without a floor the
+                # ball falls for ever. The scene with the floor is kept.
+                raise ShotError("no floor is found in the rescaled depth, where the shot's scene has one")
             if geo_c.depth_z is not None:
                 z1 = geo_c.depth_z
             sim_c, placed = simulate(geo_c, cfg.ball, cfg.surface, launch, cfg.physics,
