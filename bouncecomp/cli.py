@@ -417,12 +417,15 @@ def train_resim_cmd(
     keep: Annotated[str, typer.Option(help="best (the epoch with the lowest validation L2 of G) or last.")] = "best",
     scene: Annotated[str, typer.Option(help="Which annotation to learn from: raw (X0 on the estimated depth as it is) or product (X0 in the scene a shot builds; `dataset annotate --scene product`).")] = "raw",
     energy_weight: Annotated[Optional[float], typer.Option(help="Weight of a penalty on every rise of the ball's energy in G's output (not in the paper; 0 = the paper's loss). Default: the shipped networks' weight.")] = None,
+    hidden: Annotated[int, typer.Option(help="Width of every MLP layer of G, H, D and the baselines.")] = 256,
+    layers: Annotated[int, typer.Option(help="Layers per MLP.")] = 3,
     device: Annotated[str, typer.Option(help="auto (CUDA when present), cpu or cuda.")] = "auto",
     work: Annotated[Path, typer.Option(help="Checkpoint, CSV log and plots; re-running resumes from here.")] = Path("runs/resim"),
     models: Annotated[Path, typer.Option("--out", help="Where the weights and card go.")] = Path("models"),
 ) -> None:
     _setup_logging(False)
     with _boundary("the checkpoint (every 10 epochs) is kept; re-run to resume"):
+        from .resim.clip import ResimConfig
         from .training.resim import ResimTrainSettings, train_from_dataset
 
         if keep not in ("best", "last"):
@@ -434,14 +437,19 @@ def train_resim_cmd(
             energy_weight = ResimTrainSettings.energy_weight
         if not energy_weight >= 0:
             raise InputError(f"--energy-weight must be 0 or more, got {energy_weight}")
+        if hidden < 1 or layers < 1:
+            raise InputError(f"--hidden and --layers must be at least 1, got {hidden} and {layers}")
+        net = ResimConfig(hidden=hidden, layers=layers)
         settings = ResimTrainSettings(epochs=epochs, batch_size=batch_size, lr=lr, device=device, baselines=baselines,
-                                      keep=keep, energy_weight=energy_weight)
+                                      keep=keep, energy_weight=energy_weight, net=net)
         command = " ".join(["bouncecomp", "train", "resim", *[a for d in data for a in ("--data", str(d))],
                             "--epochs", str(epochs), "--batch-size", str(batch_size), "--lr", str(lr),
                             "--device", device] + (["--baselines"] if baselines else [])
                            + (["--keep", keep] if keep != "best" else [])
                            + ["--energy-weight", f"{energy_weight:g}"]
-                           + (["--scene", scene] if scene != "raw" else []))
+                           + (["--scene", scene] if scene != "raw" else [])
+                           + (["--hidden", str(hidden)] if hidden != ResimConfig.hidden else [])
+                           + (["--layers", str(layers)] if layers != ResimConfig.layers else []))
 
         def report(r: dict) -> None:
             if r["epoch"] % 10 == 0 or r["epoch"] == epochs:

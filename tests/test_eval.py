@@ -65,6 +65,23 @@ def test_train_resim_writes_weights_the_pipeline_loads(tiny_world):
     assert x.shape == (T, 3) and np.isfinite(x).all()
 
 
+def test_train_resim_sizes_the_networks_as_asked_and_the_card_says_so(tiny_world, tmp_path):
+    from bouncecomp import weights
+
+    out = tmp_path / "models"
+    args = ["train", "resim", "--data", str(tiny_world["data"]), "--work", str(tmp_path / "w"), "--out", str(out),
+            "--epochs", "1", "--batch-size", "4"]
+    r = CliRunner().invoke(app, args + ["--hidden", "24", "--layers", "2"])
+    assert r.exit_code == 0, r.output
+    card = weights.read_card("resim", out)
+    assert card["config"]["hidden"] == 24 and card["config"]["layers"] == 2
+    assert "--hidden 24 --layers 2" in card["reproduce"]
+    G = weights.load_safetensors(out / "resim_G.safetensors")
+    assert {v.shape[0] for k, v in G.items() if k.endswith("weight") and v.ndim == 2} >= {24}
+    r = CliRunner().invoke(app, args + ["--hidden", "0"])
+    assert r.exit_code == 2 and "--hidden" in r.output and "Traceback" not in r.output
+
+
 def test_eval_runs_every_row_and_writes_the_table(tiny_world):
     from bouncecomp.evaluate.table1 import GROUND_TRUTH, METHODS
 
