@@ -1,12 +1,15 @@
-"""How much H's depth range corrects the estimate's scale, on a validation split.
+"""The re-simulation networks on an annotated split, without simulating anything: how close G's
+correction of X0 comes to the truth, and how much H's depth range corrects the estimate's scale.
 
-For each sample, the scale a shot takes from a range (``clip.rescale_depth_by_scale``: the one factor
-that best maps the estimate's [min, max] onto the range) is worked out for H's range and for the
-true depth's; printed per folder: H's loss and that of keeping the estimate's own range (H's
-training loss, m^2), the median |log| of the scale error of the estimate as it is and after H, and
-how well H's scale follows the true one (correlation of the logs).
+Per folder, and over all of them: the mean L2 (3D, m^2, as training's validation: squared distance
+summed over xyz, averaged over time) of X0 and of G(X0) at z = 0; H's loss and that of keeping the
+estimate's own range (H's training loss, m^2); for the scale a shot takes from a range
+(``clip.rescale_depth_by_scale``: the one factor that best maps the estimate's [min, max] onto it),
+the median |log| of the scale error of the estimate as it is and after H, and how well H's scale
+follows the true one (correlation of the logs). The networks are the shipped ones, or those of
+``BOUNCECOMP_MODELS``.
 
-    .venv/bin/python benchmarks/h_scale.py --data DIR [--data DIR ...] [--split val] [--scene product]
+    .venv/bin/python benchmarks/resim_val.py --data DIR [--data DIR ...] [--split val] [--scene product]
 """
 from __future__ import annotations
 
@@ -41,12 +44,19 @@ def main() -> None:
         state = weights.load_safetensors(root / f"{name}.safetensors")
         net.load_state_dict({k: torch.as_tensor(v) for k, v in state.items()})
         net.eval()
+    print(f"networks: {root}")
+    total = {"x0": [], "g": []}
     for folder in args.data:
         v = resim_split(folder, args.split, scene=args.scene)
         with torch.no_grad():
             image, x0 = torch.as_tensor(v.image), torch.as_tensor(v.x0)
             g = G(image, x0, torch.zeros(len(x0), 1))
             pred = H(image, torch.as_tensor(v.depth_stats), g).numpy().astype(np.float64)
+        gt = v.x_gt.astype(np.float64)
+        l2_x0 = ((v.x0 - gt) ** 2).sum(-1).mean(-1)
+        l2_g = ((g.numpy().astype(np.float64) - gt) ** 2).sum(-1).mean(-1)
+        total["x0"].append(l2_x0)
+        total["g"].append(l2_g)
         own = np.exp(v.depth_stats[:, -2:].astype(np.float64))  # the estimate's own log min and max
         true = v.z_range.astype(np.float64)
         lo, hi = own[:, 0], own[:, 1]
@@ -56,10 +66,13 @@ def main() -> None:
 
         k_true, k_h = scale(true), scale(pred)
         loss = lambda r: float(((r - true) ** 2).mean())  # noqa: E731
-        print(f"{folder.name} ({len(true)} {args.split} samples): H's loss {loss(pred):.3f} (own range "
-              f"{loss(own):.3f}); scale error, median |log|: {np.median(np.abs(np.log(k_true))):.3f} as "
-              f"estimated, {np.median(np.abs(np.log(k_true / k_h))):.3f} after H; "
-              f"r(log H's scale, log true) {np.corrcoef(np.log(k_h), np.log(k_true))[0, 1]:.2f}")
+        print(f"{folder.name} ({len(true)} {args.split} samples): L2 X0 {l2_x0.mean():.4f}, G(X0) {l2_g.mean():.4f}; "
+              f"H's loss {loss(pred):.3f} (own range {loss(own):.3f}); scale error, median |log|: "
+              f"{np.median(np.abs(np.log(k_true))):.3f} as estimated, {np.median(np.abs(np.log(k_true / k_h))):.3f} "
+              f"after H; r(log H's scale, log true) {np.corrcoef(np.log(k_h), np.log(k_true))[0, 1]:.2f}")
+    if len(args.data) > 1:
+        x0, g = np.concatenate(total["x0"]), np.concatenate(total["g"])
+        print(f"all ({len(x0)} samples): L2 X0 {x0.mean():.4f}, G(X0) {g.mean():.4f}")
 
 
 if __name__ == "__main__":
