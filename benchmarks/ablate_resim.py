@@ -34,11 +34,12 @@ REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
 
-def variants():
+def variants() -> dict[str, dict]:
+    """Each variant as the attributes of ``resim.resimulate`` it sets (the rest stay as shipped)."""
     from bouncecomp.resim import resimulate as rs
 
     shipped = dict(WEIGHT_STEP=rs.WEIGHT_STEP, ENERGY_ATOL=rs.ENERGY_ATOL, MIDAIR=rs.MIDAIR)
-    update = rs.update_trajectory
+    update, build = rs.update_trajectory, rs.scene_geometry
 
     def at_mean(models, encoding, x, z):
         return update(models, encoding, x, 0.0)
@@ -46,21 +47,19 @@ def variants():
     def own_range(models, encoding, z0, valid, x0):
         return float(z0.min()), float(z0.max())  # rescale_depth(_by_scale) maps this range onto itself
 
-    build = rs.scene_geometry
-
     def at_network_scale(*args, **kwargs):
         return build(*args, **{**kwargs, "scale": "network"})
 
     plain = dict(shipped, MIDAIR=False)  # the energy bound alone: the rows after it vary that
-    return {"shipped": (shipped, update),
-            "no mid-air rule": (plain, update),
-            "step 0.25": (dict(plain, WEIGHT_STEP=0.25), update),
-            "step 0.05": (dict(plain, WEIGHT_STEP=0.05), update),
-            "step 1": (dict(plain, WEIGHT_STEP=1.0), update),
-            "no energy bound": (dict(plain, ENERGY_ATOL=float("inf")), update),
-            "z = 0": (plain, at_mean),
-            "no H": (shipped, update, own_range),
-            "H's scale whole": (shipped, update, rs.correct_depth_range, at_network_scale)}
+    return {"shipped": shipped,
+            "no mid-air rule": plain,
+            "step 0.25": dict(plain, WEIGHT_STEP=0.25),
+            "step 0.05": dict(plain, WEIGHT_STEP=0.05),
+            "step 1": dict(plain, WEIGHT_STEP=1.0),
+            "no energy bound": dict(plain, ENERGY_ATOL=float("inf")),
+            "z = 0": dict(plain, update_trajectory=at_mean),
+            "no H": dict(shipped, correct_depth_range=own_range),
+            "H's scale whole": dict(shipped, scene_geometry=at_network_scale)}
 
 
 def main() -> None:
@@ -86,19 +85,12 @@ def main() -> None:
         keep = keep[:args.limit]
     synth_cfg = config_from_dict(load_manifest(args.data)["config"])
     out = {}
-    for name, (constants, update, *h) in variants().items():
+    for name, overrides in variants().items():
         if args.only and name not in args.only.split(";"):
             continue
-        saved = {k: getattr(rs, k) for k in constants} | {"update_trajectory": rs.update_trajectory,
-                                                           "correct_depth_range": rs.correct_depth_range,
-                                                           "scene_geometry": rs.scene_geometry}
-        for k, v in constants.items():
+        saved = {k: getattr(rs, k) for k in overrides}
+        for k, v in overrides.items():
             setattr(rs, k, v)
-        rs.update_trajectory = update
-        if h:
-            rs.correct_depth_range = h[0]
-        if len(h) > 1:
-            rs.scene_geometry = h[1]
         try:
             l2, gain, fell = [], [], 0
             for i in keep:

@@ -35,28 +35,25 @@ def main() -> None:
     from bouncecomp import weights
     from bouncecomp.resim import nets
     from bouncecomp.resim.clip import ResimConfig
-    from bouncecomp.training.resim import resim_split
+    from bouncecomp.training.resim import resim_split, validate
 
     root = weights.models_dir()
     cfg = ResimConfig(**weights.read_card("resim", root)["config"])
     G, H = nets.TrajectoryUpdate(cfg), nets.DepthCorrection(cfg)
     for net, name in ((G, "resim_G"), (H, "resim_H")):
-        state = weights.load_safetensors(root / f"{name}.safetensors")
-        net.load_state_dict({k: torch.as_tensor(v) for k, v in state.items()})
-        net.eval()
+        net.load_state_dict(weights.load_safetensors(root / f"{name}.safetensors"))
     print(f"networks: {root}")
-    total = {"x0": [], "g": []}
+    counts, scores = [], []
     for folder in args.data:
         v = resim_split(folder, args.split, scene=args.scene)
+        t = v.tensors("cpu")
+        score = validate({"G": G, "H": H}, t)  # training's own validation: X0's and G(X0)'s L2, H's loss
         with torch.no_grad():
-            image, x0 = torch.as_tensor(v.image), torch.as_tensor(v.x0)
-            g = G(image, x0, torch.zeros(len(x0), 1))
-            pred = H(image, torch.as_tensor(v.depth_stats), g).numpy().astype(np.float64)
-        gt = v.x_gt.astype(np.float64)
-        l2_x0 = ((v.x0 - gt) ** 2).sum(-1).mean(-1)
-        l2_g = ((g.numpy().astype(np.float64) - gt) ** 2).sum(-1).mean(-1)
-        total["x0"].append(l2_x0)
-        total["g"].append(l2_g)
+            G.eval(), H.eval()
+            g = G(t["image"], t["x0"], torch.zeros(len(v), 1))
+            pred = H(t["image"], t["depth_stats"], g).numpy().astype(np.float64)
+        counts.append(len(v))
+        scores.append(score)
         own = np.exp(v.depth_stats[:, -2:].astype(np.float64))  # the estimate's own log min and max
         true = v.z_range.astype(np.float64)
         lo, hi = own[:, 0], own[:, 1]
@@ -65,15 +62,15 @@ def main() -> None:
             return (lo * r[:, 0] + hi * r[:, 1]) / (lo * lo + hi * hi)
 
         k_true, k_h = scale(true), scale(pred)
-        loss = lambda r: float(((r - true) ** 2).mean())  # noqa: E731
-        print(f"{folder.name} ({len(true)} {args.split} samples): L2 X0 {l2_x0.mean():.4f}, G(X0) {l2_g.mean():.4f}; "
-              f"H's loss {loss(pred):.3f} (own range {loss(own):.3f}); scale error, median |log|: "
-              f"{np.median(np.abs(np.log(k_true))):.3f} as estimated, {np.median(np.abs(np.log(k_true / k_h))):.3f} "
-              f"after H; r(log H's scale, log true) {np.corrcoef(np.log(k_h), np.log(k_true))[0, 1]:.2f}")
+        print(f"{folder.name} ({len(v)} {args.split} samples): L2 X0 {score['x0_l2']:.4f}, G(X0) {score['g_l2']:.4f}; "
+              f"H's loss {score['h_loss']:.3f} (own range {float(((own - true) ** 2).mean()):.3f}); scale error, "
+              f"median |log|: {np.median(np.abs(np.log(k_true))):.3f} as estimated, "
+              f"{np.median(np.abs(np.log(k_true / k_h))):.3f} after H; "
+              f"r(log H's scale, log true) {np.corrcoef(np.log(k_h), np.log(k_true))[0, 1]:.2f}")
     if len(args.data) > 1:
-        x0, g = np.concatenate(total["x0"]), np.concatenate(total["g"])
-        print(f"all ({len(x0)} samples): L2 X0 {x0.mean():.4f}, G(X0) {g.mean():.4f}")
-
+        w = np.asarray(counts, dtype=np.float64) / sum(counts)
+        mean = {k: float(sum(wi * s[k] for wi, s in zip(w, scores))) for k in ("x0_l2", "g_l2")}
+        print(f"all ({sum(counts)} samples): L2 X0 {mean['x0_l2']:.4f}, G(X0) {mean['g_l2']:.4f}")
 
 if __name__ == "__main__":
     main()

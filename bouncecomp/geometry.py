@@ -592,7 +592,7 @@ def _triangle_boxes(vertices: np.ndarray, faces: np.ndarray) -> tuple:
         if k == key:
             _BOXES.insert(0, _BOXES.pop(i))
             return boxes
-    V, F = V.copy(), F.copy()  # the caller's arrays stay theirs (and writeable)
+    V = V.copy()  # kept, and made read-only below: the caller's array stays theirs (and writeable)
     tri = V[F]
     lo, hi = tri.min(axis=1), tri.max(axis=1)
     boxes = (V, tri, lo, hi, [np.ascontiguousarray(lo[:, k]) for k in range(3)],
