@@ -94,7 +94,7 @@ def test_the_cli_shot_loads_nothing_above_the_stages_and_no_optional_backend(tmp
     synth/, evaluate/ or the trainers is loaded, nor Ray or transformers, nor torch: the depth network
     and G and H run in NumPy (depth/infer.py, resim/infer.py). With its render process (the default) the
     command never imports pyrender itself; with BOUNCECOMP_RENDER_PROCESS=0 it renders in its own, and
-    pyrender comes without trimesh's package, FreeType or pyglet (render/context.py, workaround 13)."""
+    pyrender comes without trimesh's package, FreeType, networkx or pyglet (render/context.py, workaround 13)."""
     import os
 
     import cv2
@@ -120,7 +120,7 @@ main()
     assert {"bouncecomp.render.ball", "bouncecomp.resim.resimulate", "bouncecomp.depth.infer"} <= set(loaded)
     assert ("pyrender" in loaded) is not render_process
     unwanted = ("bouncecomp.synth", "bouncecomp.evaluate", "bouncecomp.training", "ray", "transformers", "torch",
-                "trimesh", "freetype", "pyglet")
+                "trimesh", "freetype", "pyglet", "networkx")
     assert not [m for m in loaded if m.startswith(unwanted)], loaded
 
 

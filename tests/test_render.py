@@ -275,7 +275,7 @@ _LEAN_IMPORT_SCRIPT = """
 import json, sys
 from bouncecomp.render import context
 pyrender = context.import_pyrender("auto")
-skipped = sorted(m for m in ("trimesh", "scipy", "freetype", "pyglet") if m not in sys.modules)
+skipped = sorted(m for m in ("trimesh", "scipy", "freetype", "pyglet", "networkx") if m not in sys.modules)
 {after}
 """
 
@@ -295,15 +295,59 @@ print(json.dumps({"skipped": skipped, "real": sys.modules["trimesh"] is trimesh 
 
 
 def test_pyrender_comes_without_trimesh_freetype_and_the_viewer_until_they_are_used(gl):
-    """Workaround 13: importing pyrender loads neither trimesh's package (nor SciPy through it), FreeType nor
-    pyglet; an ``import trimesh`` after gets the real package, which pyrender's own uses then share."""
+    """Workaround 13: importing pyrender loads neither trimesh's package (nor SciPy through it), FreeType,
+    networkx nor pyglet; an ``import trimesh`` after gets the real package, which pyrender's own uses then
+    share."""
     proc = subprocess.run([sys.executable, "-c", _LEAN_IMPORT_SCRIPT.format(after=_THEN_TRIMESH)],
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
     got = json.loads(proc.stdout.strip().splitlines()[-1])
-    assert got["skipped"] == ["freetype", "pyglet", "scipy", "trimesh"]
+    assert got["skipped"] == ["freetype", "networkx", "pyglet", "scipy", "trimesh"]
     assert got["real"] and got["same_class"] and got["faces"] == 80
     assert "not loaded" in got["viewer"] and got["freetype"].startswith("freetype")
+
+
+_THEN_THE_SCENE_GRAPH = """
+import numpy as np
+import networkx
+scene = pyrender.Scene()
+a = np.eye(4); a[:3, 3] = [1.0, 2.0, 3.0]
+b = np.eye(4); b[:3, :3] = [[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]; b[:3, 3] = [0.5, 0.0, 0.0]
+parent = scene.add(pyrender.PerspectiveCamera(yfov=1.0), pose=a)
+child = scene.add(pyrender.PointLight(), pose=b, parent_node=parent)
+pose = scene.get_pose(child)
+scene.remove_node(parent)
+rng = np.random.default_rng(5)
+real, lean, same = networkx.DiGraph(), pyrender.scene.nx.DiGraph(), True
+for g in (real, lean):
+    g.add_node(0)
+for k in range(1, 60):  # a random tree, every edge towards the root, as pyrender's scene graph is
+    parent_of = int(rng.integers(0, k))
+    for g in (real, lean):
+        g.add_edge(k, parent_of)
+for k in range(60):
+    same &= networkx.shortest_path(real, k, 0) == pyrender.scene.nx.shortest_path(lean, k, 0)
+print(json.dumps({"skipped": skipped, "pose": pose.tolist(), "left": len(scene.nodes), "same": bool(same),
+                  "real": hasattr(networkx, "algorithms"), "lean": pyrender.scene.nx is not networkx}))
+"""
+
+
+def test_pyrender_scene_graph_without_networkx(gl):
+    """pyrender's scene graph runs on bouncecomp's stand-in for networkx (workaround 13): a child's pose is
+    its parent's times its own, removing a node takes its children, paths are networkx's own on random
+    trees, and an ``import networkx`` after gets the real package."""
+    proc = subprocess.run([sys.executable, "-c", _LEAN_IMPORT_SCRIPT.format(after=_THEN_THE_SCENE_GRAPH)],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    got = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert "networkx" in got["skipped"]
+    a = np.eye(4)
+    a[:3, 3] = [1.0, 2.0, 3.0]
+    b = np.eye(4)
+    b[:3, :3] = [[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]
+    b[:3, 3] = [0.5, 0.0, 0.0]
+    np.testing.assert_allclose(got["pose"], a @ b)
+    assert got["left"] == 0 and got["same"] and got["real"] and got["lean"]
 
 
 def test_pyrender_after_trimesh_is_pyrender_as_it_comes(gl):

@@ -226,12 +226,71 @@ class _NoViewer:
         raise RuntimeError("pyrender's viewer is not loaded by bouncecomp, which renders offscreen")
 
 
+class _SceneGraph:
+    """The directed graph pyrender's Scene keeps its nodes in (each node's one edge points at its parent),
+    with the four methods it calls: what pyrender gets instead of networkx, whose import (0.1 s, every
+    algorithm it has) bought a dict of dicts (workaround 13)."""
+
+    def __init__(self):
+        self._succ: dict = {}
+        self._pred: dict = {}
+
+    def add_node(self, node) -> None:
+        self._succ.setdefault(node, {})
+        self._pred.setdefault(node, {})
+
+    def add_edge(self, u, v) -> None:
+        self.add_node(u)
+        self.add_node(v)
+        self._succ[u][v] = None
+        self._pred[v][u] = None
+
+    def neighbors(self, node):
+        return iter(self._succ[node])
+
+    def remove_node(self, node) -> None:
+        for v in self._succ.pop(node):
+            del self._pred[v][node]
+        for u in self._pred.pop(node):
+            del self._succ[u][node]
+
+
+def _shortest_path(graph: _SceneGraph, source, target) -> list:
+    """The fewest-edges path from ``source`` to ``target`` along the edges' direction (breadth first)."""
+    came_from = {source: None}
+    frontier = [source]
+    while frontier and target not in came_from:
+        step = []
+        for node in frontier:
+            for nxt in graph.neighbors(node):
+                if nxt not in came_from:
+                    came_from[nxt] = node
+                    step.append(nxt)
+        frontier = step
+    if target not in came_from:
+        raise ValueError(f"no path from {source!r} to {target!r} in the scene graph")
+    path = [target]
+    while path[-1] != source:
+        path.append(came_from[path[-1]])
+    return path[::-1]
+
+
+def _lean_networkx() -> types.ModuleType:
+    """The stand-in pyrender imports as networkx (workaround 13): the scene graph and its one path query."""
+    module = types.ModuleType("networkx", "bouncecomp's stand-in for the part of networkx pyrender uses")
+    module.DiGraph = _SceneGraph
+    module.shortest_path = _shortest_path
+    return module
+
+
 def _import_lean():
-    """``import pyrender`` without DEFERRED's packages or the viewer (workaround 13), where none is loaded yet."""
-    if "pyrender" in sys.modules or any(name in sys.modules for name in DEFERRED):
+    """``import pyrender`` without DEFERRED's packages, networkx or the viewer (workaround 13), where none
+    is loaded yet."""
+    if "pyrender" in sys.modules or any(name in sys.modules for name in (*DEFERRED, "networkx")):
         import pyrender
         return pyrender
     stand_ins = {name: _Deferred(name) for name in DEFERRED}
+    stand_ins["networkx"] = _lean_networkx()
     spec = importlib.util.find_spec("trimesh")
     # Where trimesh.transformations, and the two small modules it imports, are found.
     stand_ins["trimesh"].__path__ = list(spec.submodule_search_locations) if spec is not None else []
