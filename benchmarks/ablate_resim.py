@@ -15,8 +15,9 @@ was not shown whole:
 - ``z = 0``: G's noise input at its mean instead of one seeded draw;
 - ``no H``: every rule as shipped, but H's range is the estimate's own (the scene is not rescaled):
   what H adds to the full method;
-- ``H's scale whole``: the scene H rescaled is rebuilt at the network's scale (H's), not the shot's
-  scale rule (``blend`` takes the geometric mean of H's camera height and the default one).
+- ``H's scale whole``: the shot's scene is scaled by H's scale k itself, not by what the shot's scale
+  rule makes of it (``geometry.upright_scale``: ``blend`` takes the geometric mean of H's camera height
+  and the default one, so sqrt(k)).
 
     .venv/bin/python benchmarks/ablate_resim.py --data DIR [--split test] [--limit 500] [--scene product]
 """
@@ -39,7 +40,7 @@ def variants() -> dict[str, dict]:
     from bouncecomp.resim import resimulate as rs
 
     shipped = dict(WEIGHT_STEP=rs.WEIGHT_STEP, ENERGY_ATOL=rs.ENERGY_ATOL, MIDAIR=rs.MIDAIR)
-    update, build = rs.update_trajectory, rs.scene_geometry
+    update = rs.update_trajectory
 
     def at_mean(models, encoding, x, z):
         return update(models, encoding, x, 0.0)
@@ -47,8 +48,8 @@ def variants() -> dict[str, dict]:
     def own_range(models, encoding, z0, valid, x0):
         return float(z0.min()), float(z0.max())  # rescale_depth(_by_scale) maps this range onto itself
 
-    def at_network_scale(*args, **kwargs):
-        return build(*args, **{**kwargs, "scale": "network"})
+    def at_network_scale(k, rule):
+        return float(k)
 
     plain = dict(shipped, MIDAIR=False)  # the energy bound alone: the rows after it vary that
     return {"shipped": shipped,
@@ -59,7 +60,7 @@ def variants() -> dict[str, dict]:
             "no energy bound": dict(plain, ENERGY_ATOL=float("inf")),
             "z = 0": dict(plain, update_trajectory=at_mean),
             "no H": dict(shipped, correct_depth_range=own_range),
-            "H's scale whole": dict(shipped, scene_geometry=at_network_scale)}
+            "H's scale whole": dict(shipped, upright_scale=at_network_scale)}
 
 
 def main() -> None:

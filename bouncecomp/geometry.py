@@ -8,7 +8,7 @@ from __future__ import annotations
 import logging
 import math
 import zlib
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Optional
 
@@ -408,6 +408,31 @@ def upright_floor(z: np.ndarray, valid: np.ndarray, K: Intrinsics, upright: Upri
                  f"{floor_px.mean():.0%} of the pixels set on it, {standing:.0%} moved with the floor at their "
                  f"feet, the rest remapped z' = {h * math.exp(c):.3f} z^{b:.2f}")
     return Plane(n, h, found.inlier_fraction), z1.astype(np.float32), upright.source, notes
+
+
+def upright_scale(k: float, scale: str) -> float:
+    """How much larger ``upright_floor``'s corrected scene gets when its input depth is ``k`` times larger.
+
+    The floor's pixels and the remap's exponent do not change with a scale (every test in the fit is
+    relative), so the corrected depth scales with the floor height the ``scale`` rule sets: the
+    network's own height scales by k, the camera height not at all, and the blend, their geometric
+    mean, by sqrt(k).
+    """
+    if scale == "network":
+        return float(k)
+    if scale == "camera-height":
+        return 1.0
+    if scale == "blend":
+        return math.sqrt(k)
+    raise ValueError(f"unknown scale rule {scale!r} (network, camera-height, blend)")
+
+
+def scaled_geometry(geo: SceneGeometry, s: float, note: str) -> SceneGeometry:
+    """``geo`` made ``s`` times larger about the camera: the same mesh, floor and gravity, every distance
+    times ``s`` (``note`` says why)."""
+    floor = None if geo.floor is None else Plane(geo.floor.normal, geo.floor.offset * s, geo.floor.inlier_fraction)
+    depth_z = None if geo.depth_z is None else geo.depth_z * np.float32(s)
+    return replace(geo, vertices=geo.vertices * s, floor=floor, depth_z=depth_z, notes=(*geo.notes, note))
 
 
 def _stand_on_floor(z: np.ndarray, z_remap: np.ndarray, floor_px: np.ndarray, z_plane: np.ndarray,

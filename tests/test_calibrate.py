@@ -99,6 +99,34 @@ def test_a_level_floor_whose_estimate_tilts_is_made_upright():
     assert np.median(np.abs(geo_h.depth_z[v.floor_mask] / truth - 1)) < 0.03
 
 
+@pytest.mark.parametrize("rule", ["network", "blend", "camera-height"])
+def test_the_upright_scene_of_a_scaled_depth_is_the_upright_scene_scaled(rule):
+    """``geometry.upright_scale``: the network's depth k times larger gives the upright scene k, sqrt(k) or 1
+    times larger (the network's, the blended and the camera-height rule), with the same mesh and floor
+    (what the re-simulation's rescaled scene is built by, ``geometry.scaled_geometry``)."""
+    from bouncecomp.geometry import scaled_geometry, upright_scale
+
+    v = render_box_room(31, pitch=18.0, roll=3.0)
+    K = v.intrinsics
+    z = _tilted_estimate(v)
+    valid = np.ones(z.shape, bool)
+    up = Upright(calibrate(v.rgb, K.fx).down, 0.9)
+    geo = scene_geometry(z, valid, K, GeometrySettings(), CameraSettings(), upright=up, measured=False, scale=rule)
+    for k in (1.3, 1.9):  # every depth stays over 2 m, where the RANSAC threshold is relative
+        again = scene_geometry(z * np.float32(k), valid, K, GeometrySettings(), CameraSettings(), upright=up,
+                               measured=False, scale=rule)
+        s = upright_scale(k, rule)
+        assert s == pytest.approx({"network": k, "blend": math.sqrt(k), "camera-height": 1.0}[rule])
+        scaled = scaled_geometry(geo, s, "scaled")
+        assert np.array_equal(again.faces, scaled.faces)
+        np.testing.assert_allclose(again.vertices, scaled.vertices, rtol=1e-4, atol=1e-5)
+        np.testing.assert_allclose(again.depth_z, scaled.depth_z, rtol=1e-4)
+        assert again.floor.offset == pytest.approx(scaled.floor.offset, rel=1e-5)
+        assert np.array_equal(again.gravity, scaled.gravity) and scaled.notes[-1] == "scaled"
+    with pytest.raises(ValueError, match="unknown scale rule"):
+        upright_scale(1.2, "median")
+
+
 def test_a_measured_depth_keeps_its_own_floor_and_its_depth():
     v = render_box_room(32, pitch=15.0, roll=-4.0)
     c = calibrate(v.rgb, v.intrinsics.fx)

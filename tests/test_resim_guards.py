@@ -265,3 +265,40 @@ def test_push_out_judges_a_state_by_the_way_from_where_the_physics_had_the_ball(
     assert out[0, 1] == pytest.approx(1 - r)
     out, moved = rs.push_out_of_mesh(under, under, v, f, r)
     assert moved[0] == 0 and np.array_equal(out, under)
+
+
+def test_with_the_floor_upright_the_rescaled_scene_is_the_shot_scene_scaled(stand_ins, monkeypatch):
+    """Gravity from the lines: H's range is a scale k of the network's depth, and the rescaled scene is the
+    shot's scene made upright_scale(k) times larger (sqrt(k) under the default blended scale rule), with
+    its floor; the floor is not searched for again (a second search could lose it)."""
+    import math
+
+    from bouncecomp.geometry import Upright
+
+    cfg = config("depth")
+    z = room_depth()
+    valid = np.ones(z.shape, bool)
+    up = Upright(np.array([0.0, 1.0, 0.0]), 0.9, "lines")
+    geo = scene_geometry(z, valid, K, GeometrySettings(), ShotConfig().camera, seed=0, upright=up, measured=False,
+                         scale=cfg.geometry.scale)
+    assert geo.gravity_source == "lines" and geo.floor is not None and geo.depth_z is not None
+    raw = DepthMap(z, valid, "metric", "learned")
+    depth = DepthMap(geo.depth_z, valid, "metric", "learned")
+    launch = Launch(np.array([0.0, 0.0, 2.5]), np.array([0.2, 0.0, 0.3]), np.zeros(3))
+    sim, launch = simulate(geo, cfg.ball, cfg.surface, launch, cfg.physics)
+    stand_ins["range"] = (float(z.min()) * 1.44, float(z.max()) * 1.44)
+
+    def no_second_search(*args, **kwargs):
+        raise AssertionError("the rescaled scene was built again")
+
+    monkeypatch.setattr(rs, "scene_geometry", no_second_search)
+    rgb = np.zeros((K.height, K.width, 3), np.uint8)
+    final, geo1, depth1, info = rs.resimulate(cfg, rgb, K, depth, geo, launch, sim, raw=raw, upright=up,
+                                              encoding=np.zeros(8))
+    s = math.sqrt(1.44)
+    assert cfg.geometry.scale == "blend" and "depth_range" not in info
+    assert np.array_equal(geo1.vertices, geo.vertices * s) and np.array_equal(geo1.faces, geo.faces)
+    assert geo1.floor.offset == pytest.approx(geo.floor.offset * s) and np.array_equal(geo1.gravity, geo.gravity)
+    assert np.array_equal(depth1.z, geo.depth_z * np.float32(s))
+    assert np.array_equal(final.position[0], launch.position)
+    assert final.position[:, 1].max() < geo1.floor.offset  # y is down: the ball stays above the scaled floor

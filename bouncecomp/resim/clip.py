@@ -24,8 +24,13 @@ def rescale_depth_by_scale(z0, z_min: float, z_max: float):
     the depth, which bends every plane of the scene (a wall becomes a curved sheet). A shot whose floor
     is held upright to the photo's lines keeps its planes, so there H's range is read as a scale only.
     """
+    return z0 * depth_scale(z0, z_min, z_max)
+
+
+def depth_scale(z0, z_min: float, z_max: float) -> float:
+    """The factor ``rescale_depth_by_scale`` multiplies Z0 by."""
     lo, hi = float(z0.min()), float(z0.max())
-    return z0 * ((lo * z_min + hi * z_max) / max(lo * lo + hi * hi, 1e-12))
+    return (lo * z_min + hi * z_max) / max(lo * lo + hi * hi, 1e-12)
 
 
 @dataclass(frozen=True)

@@ -20,11 +20,12 @@ from ..camera import Intrinsics
 from ..config import CameraSettings, ShotConfig
 from ..depth.base import DepthMap
 from ..errors import BackendUnavailable, ShotError
-from ..geometry import SceneGeometry, Upright, closest_points, scene_geometry, segments_cross
+from ..geometry import (SceneGeometry, Upright, closest_points, scaled_geometry, scene_geometry, segments_cross,
+                        upright_scale)
 from ..physics import Launch, World, simulate
 from ..trajectory import Trajectory, midair_events
 from . import infer
-from .clip import HZ, T, ResimConfig, rescale_depth, rescale_depth_by_scale
+from .clip import HZ, T, ResimConfig, depth_scale, rescale_depth
 
 
 MODES = ("full", "traj", "depth", "off")
@@ -334,7 +335,8 @@ def resimulate(cfg: ShotConfig, rgb: np.ndarray, Kw: Intrinsics, depth: DepthMap
 
     The returned trajectory starts exactly at ``launch.position``: when H's rescaled scene encloses
     the launch (its simulation would have to move the ball), the depth range is kept (as it is when
-    the rescaled scene shows no floor where the shot's scene has one), and the push-out
+    the rescaled scene shows no floor where the shot's scene has one; a scene held upright to the
+    lines or the user is rescaled as a whole, floor and all), and the push-out
     of G's states leaves the first one alone. In ``full``, G's correction is weighted state by state so
     that the ball never gains energy over the launch's (0.5 |v0|^2 + |g| h0) or its first interval's,
     nor changes its velocity away from any surface (``bounded_correction``); one that carries the ball
@@ -390,26 +392,34 @@ def _resimulate(cfg, rgb, Kw, depth, geo, launch, simulated, raw, upright, camer
         info["depth_range"] = f"kept: the depth map was given ({given}), so H does not rescale it"
     elif cfg.resim in ("full", "depth"):
         # H corrects the range of the network's own depth (what it was trained on), not of the map the
-        # upright floor already changed; the rescaled map is then made upright again. With the floor
-        # held upright, the range is applied as a scale, which keeps the scene's planes planar.
+        # upright floor already changed.
         z0 = raw if raw is not None else depth
         z_min, z_max = correct_depth_range(models, encoding, z0.z, z0.valid, x0)
         info["depth_range_m"] = [round(z_min, 3), round(z_max, 3)]
-        rescale = rescale_depth_by_scale if geo.gravity_source in ("lines", "user") else rescale_depth
-        z1 = rescale(z0.z, z_min, z_max).astype(np.float32)
         try:
-            # The floor is held upright again; H's range is the depth's own scale in the shot's scale rule.
-            geo_c = scene_geometry(z1, depth.valid, Kw, cfg.geometry, camera or cfg.camera,
-                                   g=cfg.physics.gravity, seed=cfg.seed, upright=upright, measured=False,
-                                   scale=cfg.geometry.scale,
-                                   camera_height=cfg.camera.height_or_default)
-            if geo_c.floor is None and geo.floor is not None:
-                # A change of scale cannot take the floor away: the floor search missed it on the rescaled
-                # map (a small floor at the edge of its thresholds), and in a scene without a floor the
-                # ball falls for ever. The scene with the floor is kept.
-                raise ShotError("no floor is found in the rescaled depth, where the shot's scene has one")
-            if geo_c.depth_z is not None:
-                z1 = geo_c.depth_z
+            if geo.gravity_source in ("lines", "user"):
+                # With the floor held upright, the range is applied as a scale, which keeps the scene's
+                # planes planar, and the upright scene of a scaled depth is the shot's scene scaled
+                # (geometry.upright_scale): the same floor, the same pixels on it, the same mesh. It is
+                # scaled, not built again: a second floor search on the scaled map could differ at the
+                # edge of its absolute thresholds, and lose the floor.
+                k = depth_scale(z0.z, z_min, z_max)
+                s = upright_scale(k, cfg.geometry.scale) if geo.depth_z is not None else k
+                geo_c = scaled_geometry(geo, s, f"re-simulation: H's range scales the network's depth by {k:.3f} "
+                                                f"and the scene by {s:.3f}")
+                z1 = depth.z * np.float32(s)
+            else:
+                z1 = rescale_depth(z0.z, z_min, z_max).astype(np.float32)
+                geo_c = scene_geometry(z1, depth.valid, Kw, cfg.geometry, camera or cfg.camera,
+                                       g=cfg.physics.gravity, seed=cfg.seed, upright=upright, measured=False,
+                                       scale=cfg.geometry.scale, camera_height=cfg.camera.height_or_default)
+                if geo_c.floor is None and geo.floor is not None:
+                    # A change of range does not take the floor away: the floor search missed it on the
+                    # rescaled map (a small floor at the edge of its thresholds), and in a scene without
+                    # a floor the ball falls for ever. The scene with the floor is kept.
+                    raise ShotError("no floor is found in the rescaled depth, where the shot's scene has one")
+                if geo_c.depth_z is not None:
+                    z1 = geo_c.depth_z
             sim_c, placed = simulate(geo_c, cfg.ball, cfg.surface, launch, cfg.physics,
                                      world=world_of(geo_c))
             if not np.array_equal(placed.position, launch.position):
@@ -473,4 +483,4 @@ def _resimulate(cfg, rgb, Kw, depth, geo, launch, simulated, raw, upright, camer
 __all__ = ["ENERGY_ATOL", "MIDAIR", "MODES", "WEIGHT_STEP", "ResimModels", "bounce_states", "bounded_correction",
            "concat", "continue_launch", "correct_depth_range", "corrected_trajectory", "energy_excess_of",
            "leaves_view", "load_models", "models_available", "network_states", "push_out_of_mesh", "rescale_depth",
-           "rescale_depth_by_scale", "resimulate", "rolling_orientation", "starting_at", "update_trajectory"]
+           "resimulate", "rolling_orientation", "starting_at", "update_trajectory"]
