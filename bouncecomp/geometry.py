@@ -413,10 +413,12 @@ def upright_floor(z: np.ndarray, valid: np.ndarray, K: Intrinsics, upright: Upri
 def upright_scale(k: float, scale: str) -> float:
     """How much larger ``upright_floor``'s corrected scene gets when its input depth is ``k`` times larger.
 
-    The floor's pixels and the remap's exponent do not change with a scale (every test in the fit is
-    relative), so the corrected depth scales with the floor height the ``scale`` rule sets: the
-    network's own height scales by k, the camera height not at all, and the blend, their geometric
-    mean, by sqrt(k).
+    Where the fit's thresholds are relative to the depth (the RANSAC's and the floor pixels' have a
+    floor of 2 cm, so a median depth over 2 m), a scale changes neither the floor's pixels nor the
+    remap's exponent, and the corrected depth scales with the floor height the ``scale`` rule sets:
+    the network's own height scales by k, the camera height not at all, and the blend, their
+    geometric mean, by sqrt(k). The re-simulation's rescaled scene is defined so (``scaled_geometry``),
+    also where a second search on the scaled map would find another floor at those thresholds.
     """
     if scale == "network":
         return float(k)

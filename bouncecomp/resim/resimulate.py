@@ -414,7 +414,7 @@ def _resimulate(cfg, rgb, Kw, depth, geo, launch, simulated, raw, upright, camer
                                        g=cfg.physics.gravity, seed=cfg.seed, upright=upright, measured=False,
                                        scale=cfg.geometry.scale, camera_height=cfg.camera.height_or_default)
                 if geo_c.floor is None and geo.floor is not None:
-                    # A change of range does not take the floor away: the floor search missed it on the
+                    # H's range moves the floor but does not take it away: the floor search missed it on the
                     # rescaled map (a small floor at the edge of its thresholds), and in a scene without
                     # a floor the ball falls for ever. The scene with the floor is kept.
                     raise ShotError("no floor is found in the rescaled depth, where the shot's scene has one")
