@@ -17,7 +17,13 @@ was not shown whole:
   what H adds to the full method;
 - ``H's scale whole``: the shot's scene is scaled by H's scale k itself, not by what the shot's scale
   rule makes of it (``geometry.upright_scale``: ``blend`` takes the geometric mean of H's camera height
-  and the default one, so sqrt(k)).
+  and the default one, so sqrt(k));
+- ``H's scale ^0``, ``^0.25``, ``^0.75``: the shot's scene scaled by k to that power instead (^0.5 is the
+  shipped rule, ^1 the row above); these, like the row above, change the scenes held upright to the
+  lines, not those whose floor is the depth's own (where H's range is applied as it comes).
+
+After the table, each variant's mean difference to the first one run (paired, sample by sample, with a
+95% bootstrap interval).
 
     .venv/bin/python benchmarks/ablate_resim.py --data DIR [--split test] [--limit 500] [--scene product]
 """
@@ -48,8 +54,8 @@ def variants() -> dict[str, dict]:
     def own_range(models, encoding, z0, valid, x0):
         return float(z0.min()), float(z0.max())  # rescale_depth(_by_scale) maps this range onto itself
 
-    def at_network_scale(k, rule):
-        return float(k)
+    def to_the(power):
+        return lambda k, rule: float(k) ** power
 
     plain = dict(shipped, MIDAIR=False)  # the energy bound alone: the rows after it vary that
     return {"shipped": shipped,
@@ -60,7 +66,8 @@ def variants() -> dict[str, dict]:
             "no energy bound": dict(plain, ENERGY_ATOL=float("inf")),
             "z = 0": dict(plain, update_trajectory=at_mean),
             "no H": dict(shipped, correct_depth_range=own_range),
-            "H's scale whole": dict(shipped, upright_scale=at_network_scale)}
+            "H's scale whole": dict(shipped, upright_scale=to_the(1.0)),
+            **{f"H's scale ^{p:g}": dict(shipped, upright_scale=to_the(p)) for p in (0.0, 0.25, 0.75)}}
 
 
 def main() -> None:
@@ -85,7 +92,7 @@ def main() -> None:
     if args.limit:
         keep = keep[:args.limit]
     synth_cfg = config_from_dict(load_manifest(args.data)["config"])
-    out = {}
+    out, per_sample = {}, {}
     for name, overrides in variants().items():
         if args.only and name not in args.only.split(";"):
             continue
@@ -94,7 +101,8 @@ def main() -> None:
             setattr(rs, k, v)
         try:
             l2, gain, fell = [], [], 0
-            for i in keep:
+            per_sample[name] = np.full(len(keep), np.nan)
+            for j, i in enumerate(keep):
                 fb: set = set()
                 x = run_methods(s, int(i), prior=np.zeros((1, 3)), equalise=None, regressions={},
                                 synth_cfg=synth_cfg, only={"Ours"}, fallbacks=fb)["Ours"]
@@ -102,6 +110,7 @@ def main() -> None:
                     continue
                 gt = s["trajectory"][i].astype(np.float64)
                 l2.append(float(tm.l2_3d(x, gt)) * tm.SCALE["l2_3d"])
+                per_sample[name][j] = l2[-1]
                 gain.append(bool(tm.speed_gain(x, s["gravity"][i])))
                 fell += "Ours" in fb
         finally:
@@ -113,6 +122,15 @@ def main() -> None:
                      "energy_gain": float(np.mean(gain)), "not_shown_whole": fell / max(len(l2), 1)}
         print(f"| {name} | {l2.mean():.0f} [{lo:.0f}, {hi:.0f}] | {np.mean(gain):.1%} | {fell} of {len(l2)} |",
               flush=True)
+    names = list(per_sample)
+    for name in names[1:]:
+        d = per_sample[name] - per_sample[names[0]]
+        d = d[np.isfinite(d)]
+        rng = np.random.default_rng(0)
+        means = d[rng.integers(0, len(d), (1000, len(d)))].mean(axis=1)
+        lo, hi = np.percentile(means, [2.5, 97.5])
+        out[name]["minus_first"] = [float(d.mean()), float(lo), float(hi)]
+        print(f"{name} minus {names[0]}: {d.mean():+.0f} [{lo:+.0f}, {hi:+.0f}] over {len(d)} samples")
     if args.out:
         args.out.write_text(json.dumps(out, indent=1) + "\n")
 
