@@ -21,6 +21,9 @@ was not shown whole:
 - ``H's scale ^0``, ``^0.25``, ``^0.75``: the shot's scene scaled by k to that power instead (^0.5 is the
   shipped rule, ^1 the row above); these, like the row above, change the scenes held upright to the
   lines, not those whose floor is the depth's own (where H's range is applied as it comes).
+- ``no-lines scenes scaled``: a scene whose floor is the depth's own (no usable lines) takes H's range
+  as one scale too (``clip.rescale_depth_by_scale``), not the paper's affine update; the scenes held
+  upright are the shipped ones, bit for bit.
 
 After the table, each variant's mean difference to the first one run (paired, sample by sample, with a
 95% bootstrap interval).
@@ -44,6 +47,7 @@ sys.path.insert(0, str(REPO))
 def variants() -> dict[str, dict]:
     """Each variant as the attributes of ``resim.resimulate`` it sets (the rest stay as shipped)."""
     from bouncecomp.resim import resimulate as rs
+    from bouncecomp.resim.clip import rescale_depth_by_scale
 
     shipped = dict(WEIGHT_STEP=rs.WEIGHT_STEP, ENERGY_ATOL=rs.ENERGY_ATOL, MIDAIR=rs.MIDAIR)
     update = rs.update_trajectory
@@ -67,7 +71,8 @@ def variants() -> dict[str, dict]:
             "z = 0": dict(plain, update_trajectory=at_mean),
             "no H": dict(shipped, correct_depth_range=own_range),
             "H's scale whole": dict(shipped, upright_scale=to_the(1.0)),
-            **{f"H's scale ^{p:g}": dict(shipped, upright_scale=to_the(p)) for p in (0.0, 0.25, 0.75)}}
+            **{f"H's scale ^{p:g}": dict(shipped, upright_scale=to_the(p)) for p in (0.0, 0.25, 0.75)},
+            "no-lines scenes scaled": dict(shipped, rescale_depth=rescale_depth_by_scale)}
 
 
 def main() -> None:
