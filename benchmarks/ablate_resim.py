@@ -105,8 +105,8 @@ def main() -> None:
         for k, v in overrides.items():
             setattr(rs, k, v)
         try:
-            l2, gain, fell = [], [], 0
-            per_sample[name] = np.full(len(keep), np.nan)
+            gain, fell = [], 0
+            l2 = per_sample[name] = np.full(len(keep), np.nan)  # NaN where the method gave no trajectory
             for j, i in enumerate(keep):
                 fb: set = set()
                 x = run_methods(s, int(i), prior=np.zeros((1, 3)), equalise=None, regressions={},
@@ -114,14 +114,13 @@ def main() -> None:
                 if not np.isfinite(x).all():
                     continue
                 gt = s["trajectory"][i].astype(np.float64)
-                l2.append(float(tm.l2_3d(x, gt)) * tm.SCALE["l2_3d"])
-                per_sample[name][j] = l2[-1]
+                l2[j] = float(tm.l2_3d(x, gt)) * tm.SCALE["l2_3d"]
                 gain.append(bool(tm.speed_gain(x, s["gravity"][i])))
                 fell += "Ours" in fb
         finally:
             for k, v in saved.items():
                 setattr(rs, k, v)
-        l2 = np.asarray(l2)
+        l2 = l2[np.isfinite(l2)]
         _, lo, hi = tm.bootstrap_ci(l2, 1000, 0)
         out[name] = {"n": len(l2), "l2_3d": float(l2.mean()), "ci": [float(lo), float(hi)],
                      "energy_gain": float(np.mean(gain)), "not_shown_whole": fell / max(len(l2), 1)}
@@ -130,12 +129,9 @@ def main() -> None:
     names = list(per_sample)
     for name in names[1:]:
         d = per_sample[name] - per_sample[names[0]]
-        d = d[np.isfinite(d)]
-        rng = np.random.default_rng(0)
-        means = d[rng.integers(0, len(d), (1000, len(d)))].mean(axis=1)
-        lo, hi = np.percentile(means, [2.5, 97.5])
-        out[name]["minus_first"] = [float(d.mean()), float(lo), float(hi)]
-        print(f"{name} minus {names[0]}: {d.mean():+.0f} [{lo:+.0f}, {hi:+.0f}] over {len(d)} samples")
+        mean, lo, hi = tm.bootstrap_ci(d, 1000, 0)  # NaNs (a clip either variant lost) are dropped
+        out[name]["minus_first"] = [mean, lo, hi]
+        print(f"{name} minus {names[0]}: {mean:+.0f} [{lo:+.0f}, {hi:+.0f}] over {int(np.isfinite(d).sum())} samples")
     if args.out:
         args.out.write_text(json.dumps(out, indent=1) + "\n")
 

@@ -34,7 +34,7 @@ def main() -> None:
 
     from bouncecomp import weights
     from bouncecomp.resim import nets
-    from bouncecomp.resim.clip import ResimConfig
+    from bouncecomp.resim.clip import ResimConfig, range_scale
     from bouncecomp.training.resim import resim_split, validate
 
     root = weights.models_dir()
@@ -57,11 +57,7 @@ def main() -> None:
         own = np.exp(v.depth_stats[:, -2:].astype(np.float64))  # the estimate's own log min and max
         true = v.z_range.astype(np.float64)
         lo, hi = own[:, 0], own[:, 1]
-
-        def scale(r):
-            return (lo * r[:, 0] + hi * r[:, 1]) / (lo * lo + hi * hi)
-
-        k_true, k_h = scale(true), scale(pred)
+        k_true, k_h = range_scale(lo, hi, true[:, 0], true[:, 1]), range_scale(lo, hi, pred[:, 0], pred[:, 1])
         print(f"{folder.name} ({len(v)} {args.split} samples): L2 X0 {score['x0_l2']:.4f}, G(X0) {score['g_l2']:.4f}; "
               f"H's loss {score['h_loss']:.3f} (own range {float(((own - true) ** 2).mean()):.3f}); scale error, "
               f"median |log|: {np.median(np.abs(np.log(k_true))):.3f} as estimated, "
@@ -71,6 +67,7 @@ def main() -> None:
         w = np.asarray(counts, dtype=np.float64) / sum(counts)
         mean = {k: float(sum(wi * s[k] for wi, s in zip(w, scores))) for k in ("x0_l2", "g_l2")}
         print(f"all ({sum(counts)} samples): L2 X0 {mean['x0_l2']:.4f}, G(X0) {mean['g_l2']:.4f}")
+
 
 if __name__ == "__main__":
     main()

@@ -417,8 +417,8 @@ def train_resim_cmd(
     keep: Annotated[str, typer.Option(help="best (the epoch with the lowest validation L2 of G) or last.")] = "best",
     scene: Annotated[str, typer.Option(help="Which annotation to learn from: raw (X0 on the estimated depth as it is) or product (X0 in the scene a shot builds; `dataset annotate --scene product`).")] = "raw",
     energy_weight: Annotated[Optional[float], typer.Option(help="Weight of a penalty on every rise of the ball's energy in G's output (not in the paper; 0 = the paper's loss). Default: the shipped networks' weight.")] = None,
-    hidden: Annotated[int, typer.Option(help="Width of every MLP layer of G, H, D and the baselines.")] = 256,
-    layers: Annotated[int, typer.Option(help="Layers per MLP.")] = 3,
+    hidden: Annotated[Optional[int], typer.Option(help="Width of every MLP layer of G, H, D and the baselines. Default: the shipped networks' width.")] = None,
+    layers: Annotated[Optional[int], typer.Option(help="Layers per MLP. Default: the shipped networks' count.")] = None,
     device: Annotated[str, typer.Option(help="auto (CUDA when present), cpu or cuda.")] = "auto",
     work: Annotated[Path, typer.Option(help="Checkpoint, CSV log and plots; re-running resumes from here.")] = Path("runs/resim"),
     models: Annotated[Path, typer.Option("--out", help="Where the weights and card go.")] = Path("models"),
@@ -437,6 +437,8 @@ def train_resim_cmd(
             energy_weight = ResimTrainSettings.energy_weight
         if not energy_weight >= 0:
             raise InputError(f"--energy-weight must be 0 or more, got {energy_weight}")
+        hidden = ResimConfig.hidden if hidden is None else hidden
+        layers = ResimConfig.layers if layers is None else layers
         if hidden < 1 or layers < 1:
             raise InputError(f"--hidden and --layers must be at least 1, got {hidden} and {layers}")
         net = ResimConfig(hidden=hidden, layers=layers)

@@ -327,8 +327,9 @@ for k in range(1, 60):  # a random tree, every edge towards the root, as pyrende
         g.add_edge(k, parent_of)
 for k in range(60):
     same &= networkx.shortest_path(real, k, 0) == pyrender.scene.nx.shortest_path(lean, k, 0)
-print(json.dumps({"skipped": skipped, "pose": pose.tolist(), "left": len(scene.nodes), "same": bool(same),
-                  "real": hasattr(networkx, "algorithms"), "lean": pyrender.scene.nx is not networkx}))
+print(json.dumps({"skipped": skipped, "a": a.tolist(), "b": b.tolist(), "pose": pose.tolist(),
+                  "left": len(scene.nodes), "same": bool(same), "real": hasattr(networkx, "algorithms"),
+                  "lean": pyrender.scene.nx is not networkx}))
 """
 
 
@@ -341,12 +342,7 @@ def test_pyrender_scene_graph_without_networkx(gl):
     assert proc.returncode == 0, proc.stderr
     got = json.loads(proc.stdout.strip().splitlines()[-1])
     assert "networkx" in got["skipped"]
-    a = np.eye(4)
-    a[:3, 3] = [1.0, 2.0, 3.0]
-    b = np.eye(4)
-    b[:3, :3] = [[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]
-    b[:3, 3] = [0.5, 0.0, 0.0]
-    np.testing.assert_allclose(got["pose"], a @ b)
+    np.testing.assert_allclose(got["pose"], np.array(got["a"]) @ np.array(got["b"]))
     assert got["left"] == 0 and got["same"] and got["real"] and got["lean"]
 
 

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass
 
+import numpy as np
+
 T = 30
 """States per trajectory: 1.5 s at 20 Hz."""
 HZ = 20.0
@@ -29,8 +31,12 @@ def rescale_depth_by_scale(z0, z_min: float, z_max: float):
 
 def depth_scale(z0, z_min: float, z_max: float) -> float:
     """The factor ``rescale_depth_by_scale`` multiplies Z0 by."""
-    lo, hi = float(z0.min()), float(z0.max())
-    return (lo * z_min + hi * z_max) / max(lo * lo + hi * hi, 1e-12)
+    return float(range_scale(float(z0.min()), float(z0.max()), z_min, z_max))
+
+
+def range_scale(lo, hi, z_min, z_max):
+    """The least-squares factor that maps the range [lo, hi] onto [z_min, z_max] (numbers or arrays)."""
+    return (lo * z_min + hi * z_max) / np.maximum(lo * lo + hi * hi, 1e-12)
 
 
 @dataclass(frozen=True)
