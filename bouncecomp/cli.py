@@ -272,28 +272,25 @@ def render_cmd(
 
         if not (quiet or as_json):
             err.print(f"[bold]bouncecomp[/] {photo}")
-        # The renderer gets ready (imports, GL, textures) in a process of its own while the scene is built;
-        # not for --preview, whose scene is built sooner than a render process is ready (measured no faster).
+        # The renderer gets ready (imports, GL, textures) in a process of its own while the scene is built, and
+        # is kept for this process's next shot; not for --preview, whose scene is built sooner than a render
+        # process is ready (measured no faster).
         store = cached_arrays if shot["cache"] is not False else None  # where the ball's maps are kept
         renderer = (start_renderer(cfg.ball, cfg.render.platform, pixels=photo_pixels(photo), store=store)
-                    if _AS_COMMAND["on"] and not cfg.export.preview else None)
+                    if not cfg.export.preview else None)
         if renderer is None:  # this process renders: its ball's maps are drawn beside the scene
             from .render.textures import draw_soon
 
             draw_soon(cfg.ball, store=store)
-        try:
-            folders = []
-            for k, vcfg in enumerate(variant_configs(cfg, shot["variants"]), start=1):
-                result = compose(photo, vcfg, on_stage=on_stage, render=False, cache=shot["cache"] is not False)
-                for note in result.notes:
-                    logging.getLogger("bouncecomp").info(note)
-                name = f"{result.stem}_v{k}" if shot["variants"] > 1 else None
-                # Each frame is written while the next one renders.
-                folders.append(write_shot(result, out_dir, name=name,
-                                          frames=render_frames(result, on_stage=on_stage, renderer=renderer)))
-        finally:
-            if renderer is not None:
-                renderer.close()
+        folders = []
+        for k, vcfg in enumerate(variant_configs(cfg, shot["variants"]), start=1):
+            result = compose(photo, vcfg, on_stage=on_stage, render=False, cache=shot["cache"] is not False)
+            for note in result.notes:
+                logging.getLogger("bouncecomp").info(note)
+            name = f"{result.stem}_v{k}" if shot["variants"] > 1 else None
+            # Each frame is written while the next one renders.
+            folders.append(write_shot(result, out_dir, name=name,
+                                      frames=render_frames(result, on_stage=on_stage, renderer=renderer)))
         folder = folders[0]
     summary = {
         "photo": str(photo), "output": str(folder), "outputs": [str(f) for f in folders], "frames": len(result.frames), "fps": cfg.export.fps,
@@ -778,15 +775,8 @@ def dataset_show_cmd(
               f"(median depth span {s['median_depth_span_cm']:.0f} cm)")
 
 
-_AS_COMMAND = {"on": False}
-"""Set by ``main``: this process is the bouncecomp command (the console script, ``python -m bouncecomp``), so a
-render process it spawns re-runs no caller's script (``app`` called from a script without a ``__main__``
-guard renders in its own process)."""
-
-
 def main(argv: Optional[list[str]] = None) -> None:
     """Console-script entry point."""
-    _AS_COMMAND["on"] = True
     app(args=argv, prog_name="bouncecomp")
 
 

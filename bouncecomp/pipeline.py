@@ -431,7 +431,7 @@ def render_frames(shot: Shot, *, on_stage: Optional[StageCallback] = None, rende
     its imports, GL context and textures are ready); the frames it cannot give are rendered here, and
     so is a preview.
     """
-    from .render.ball import render_frame
+    from .render.ball import render_frame, shadow_layer
     from .render.lighting import estimate_rig
     from .render.motion import shutter_times, states_at
     from .render.process import RenderFailed
@@ -489,12 +489,22 @@ def render_frames(shot: Shot, *, on_stage: Optional[StageCallback] = None, rende
         _rendered(shot, time.perf_counter() - t0, on_stage)
         yield from range(len(frames))
         return
-    remote_call(lambda r: r.render(shot.intrinsics, positions, orientations, cfg.ball, mesh, rs, shot.lighting,
-                                   scene, len(frames)))
+    # With the scene's depth here, the render process draws the ball alone and this process computes the
+    # shadow (NumPy, no GL) meanwhile: the two halves of a frame on the two cores. Without it the shadow
+    # falls on the mesh's depth, which only GL makes, so the process renders the whole frame.
+    split = scene is not None and rs.shadow
+    remote_call(lambda r: r.render(shot.intrinsics, positions, orientations, cfg.ball, mesh,
+                                   replace(rs, shadow=False) if split else rs, shot.lighting, scene, len(frames)))
     spent = time.perf_counter() - t0
     for i in range(len(frames)):
         t0 = time.perf_counter()
-        got = remote_call(lambda r: r.next_frame(i))
+        got = None
+        if remote is not None:
+            shadow = shadow_layer(shot.intrinsics, positions[i], cfg.ball.radius, rs, shot.lighting,
+                                  scene) if split else None
+            got = remote_call(lambda r: r.next_frame(i))
+            if got is not None and split:
+                got = (got[0], shadow)
         ball, shadow = got if got is not None else render(i)
         shot.ball.append(ball)
         shot.shadow.append(shadow)

@@ -662,3 +662,22 @@ def test_compose_estimates_the_light_once_and_renders_ball_and_shadow_per_frame(
     assert a6.size > a1.size and a6.sum() == pytest.approx(a1.sum(), rel=0.1)
     off = compose(tmp_path / "room.png", replace(base, render=replace(base.render, shadow=False)))
     assert all(s.matte.size == 0 for s in off.shadow)
+
+
+def test_the_shadow_alone_is_the_frames_shadow_and_the_ball_does_not_depend_on_it(gl):
+    # A render process draws the ball with the shadow off while the caller computes shadow_layer: the same layers.
+    from bouncecomp.render.ball import shadow_layer
+
+    z = floor_and_box(K, x_edge=-1.5)
+    c = on_floor(0.1, 2.2, PLAIN.radius) - [0, 0.02, 0]
+    sub = c + np.linspace(-0.5, 0.5, 4)[:, None] * [0.2, 0.0, 0.0]
+    quats = np.tile(IDENTITY, (4, 1))
+    ball, shadow = render_frame(K, sub, quats, PLAIN, lights=OVERHEAD, scene_depth=SceneDepth(z, K))
+    alone = shadow_layer(K, sub, PLAIN.radius, RenderSettings(), OVERHEAD, SceneDepth(z, K))
+    assert shadow.matte.size and shadow.matte.min() < 0.5
+    assert (alone.x0, alone.y0) == (shadow.x0, shadow.y0) and np.array_equal(alone.matte, shadow.matte)
+    no_shadow, none = render_frame(K, sub, quats, PLAIN, settings=RenderSettings(shadow=False), lights=OVERHEAD,
+                                   scene_depth=SceneDepth(z, K))
+    assert none.matte.size == 0
+    assert np.array_equal(no_shadow.rgba, ball.rgba) and np.array_equal(no_shadow.depth, ball.depth)
+    assert shadow_layer(K, sub, PLAIN.radius, RenderSettings(), OVERHEAD, None).matte.size == 0

@@ -270,12 +270,17 @@ def test_one_render_at_a_time(room, tmp_path, monkeypatch):
     release = threading.Event()
     written = []
 
-    def slow_render(shot, **kwargs):
+    def slow_frames(shot, **kwargs):
         release.wait(10)
-        return shot
+        shot.timings["render"] = 0.0
+        yield from range(len(shot.frames))
 
-    monkeypatch.setattr(place_server, "render_shot", slow_render)
-    monkeypatch.setattr(place_server, "write_shot", lambda shot, root: written.append(shot) or Path(root) / "room")
+    def write(shot, root, frames):
+        written.append((shot, len(list(frames))))
+        return Path(root) / "room"
+
+    monkeypatch.setattr(place_server, "render_frames", slow_frames)
+    monkeypatch.setattr(place_server, "write_shot", write)
     session = _session(photo, tmp_path / "out", depth=depth, **FAST)
     try:
         first = session.start_render({"start": [160, 100], "speed": 1})
@@ -288,7 +293,8 @@ def test_one_render_at_a_time(room, tmp_path, monkeypatch):
             time.sleep(0.05)
         state = session.renders.status()
         assert state["state"] == "done" and [s["name"] for s in state["stages"]][-1] == "export"
-        assert len(written) == 1 and written[0].config.throw.start_uv == (160.0, 100.0)
+        assert len(written) == 1 and written[0][0].config.throw.start_uv == (160.0, 100.0)
+        assert state["frames"] == written[0][1] == len(written[0][0].frames) > 0
         assert session.start_render({"start": [150, 100], "speed": 1})["state"] == "running"  # free again
     finally:
         release.set()

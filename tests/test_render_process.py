@@ -93,6 +93,21 @@ def test_a_render_process_gives_the_frames_of_this_process(scene, tmp_path):
         assert r.alive
 
 
+def test_with_a_render_process_this_process_computes_the_shadows_and_the_files_stay_the_same(scene, tmp_path,
+                                                                                            monkeypatch):
+    # The scene's depth is here, so the process is asked for the ball alone and the shadows are made here.
+    from bouncecomp.render import ball
+
+    made = []
+    real = ball.shadow_layer
+    monkeypatch.setattr(ball, "shadow_layer", lambda *a: made.append(1) or real(*a))
+    with RenderProcess(load_ball("tennis")) as r:
+        assert _written(scene, tmp_path, r) == scene[2]
+        assert r.alive
+    frames = [k for k in scene[2] if k.startswith("shadow/")]
+    assert len(frames) > 2 and len(made) == len(frames)
+
+
 def test_a_preview_given_a_render_process_writes_the_files_of_this_process(scene, tmp_path):
     # A preview renders its few frames in the main process whatever it is given; the process stays up.
     from dataclasses import replace
@@ -130,19 +145,28 @@ def test_a_render_process_that_dies_midway_leaves_the_rest_to_this_process(scene
         assert not r.alive
 
 
-def test_a_render_process_is_not_started_by_a_script_calling_the_app(tmp_path):
-    # A caller's script without a __main__ guard would run again in a spawned process: app() alone never starts one.
+def test_a_script_calling_the_app_renders_in_one_kept_process_and_is_not_run_again(tmp_path):
+    # The render process is a fresh interpreter, not a spawned copy of the caller: a script without a __main__
+    # guard runs once, its shots render in the process (this one never imports pyrender), and the second shot
+    # gets the process the first started.
     photo = room_photo(tmp_path / "room.png")
     script = tmp_path / "caller.py"
-    script.write_text("import sys\nfrom bouncecomp.cli import app\n"
-                      f"app({[str(photo), *FAST, '--out', str(tmp_path / 'out'), '-q']!r}, standalone_mode=False)\n"
-                      "print('pyrender' in sys.modules)\n")
+    shot = [str(photo), *FAST, "-q"]
+    script.write_text("import sys\nfrom bouncecomp.cli import app\nfrom bouncecomp.render import process\n"
+                      "print('started')\n"
+                      f"app({shot + ['--out', str(tmp_path / 'a')]!r}, standalone_mode=False)\n"
+                      "first = process._KEPT.get('process')\n"
+                      f"app({shot + ['--out', str(tmp_path / 'b')]!r}, standalone_mode=False)\n"
+                      "print(first is not None and first is process._KEPT.get('process') and first.alive,"
+                      " 'pyrender' in sys.modules)\n")
     env = {**os.environ, "PYTHONPATH": str(REPO)}
     env.pop("BOUNCECOMP_RENDER_PROCESS", None)
-    r = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=300, env=env)
+    r = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=300, env=env,
+                       cwd=tmp_path)
     assert r.returncode == 0, r.stderr
-    assert r.stdout.strip().splitlines()[-1] == "True"  # it rendered in its own process, once
-    assert [p.name for p in (tmp_path / "out").iterdir()] == ["room"]
+    assert r.stdout.split() == ["started", "True", "False"]
+    a, b = _tree(tmp_path / "a"), _tree(tmp_path / "b")
+    assert len(a) >= 10 and a == b
 
 
 def test_no_render_process_for_a_large_or_unreadable_photo_or_when_turned_off(tmp_path, monkeypatch):
@@ -150,6 +174,7 @@ def test_no_render_process_for_a_large_or_unreadable_photo_or_when_turned_off(tm
     from bouncecomp.render import process
 
     ball = load_ball("tennis")
+    monkeypatch.setattr(process, "_KEPT", {})  # none kept from another test
     assert photo_pixels(room_photo(tmp_path / "room.png")) == 160 * 120
     assert photo_pixels(tmp_path / "missing.png") is None
     assert process.start(ball, pixels=process.MAX_PIXELS + 1) is None  # a 4K plate renders in the main process
@@ -159,3 +184,26 @@ def test_no_render_process_for_a_large_or_unreadable_photo_or_when_turned_off(tm
     monkeypatch.delitem(sys.modules, "pyrender")
     monkeypatch.setenv("BOUNCECOMP_RENDER_PROCESS", "0")
     assert process.start(ball, pixels=1000) is None
+
+
+def test_start_keeps_one_process_for_the_next_shot_with_the_same_platform_and_store(monkeypatch):
+    from bouncecomp.cache import cached_arrays
+    from bouncecomp.render import process
+
+    monkeypatch.setattr(process, "_KEPT", {})
+    monkeypatch.delenv("BOUNCECOMP_RENDER_PROCESS", raising=False)
+    monkeypatch.delitem(sys.modules, "pyrender", raising=False)
+    ball = load_ball("tennis")
+    first = process.start(ball, pixels=1000)
+    try:
+        assert first is not None and process.start(load_ball("golf"), pixels=1000) is first
+        other = process.start(ball, pixels=1000, store=cached_arrays)  # another store: a process of its own
+        assert other is not first and not first.alive and other.alive and other.made_with[:2] == ("auto", cached_arrays)
+        monkeypatch.setenv("BOUNCECOMP_CACHE", "elsewhere")  # it read the environment when it started
+        assert process.start(ball, pixels=1000, store=cached_arrays) is not other and not other.alive
+        other = process._KEPT["process"]
+        other._next, other._count = 0, 3  # a shot that did not take its frames: the process is not reused
+        assert process.start(ball, pixels=1000, store=cached_arrays) is not other and not other.alive
+    finally:
+        process._close_kept()
+    assert not process._KEPT

@@ -46,13 +46,13 @@ from urllib.parse import parse_qs, urlsplit
 
 import numpy as np
 
-from ..cache import cached_scene
+from ..cache import cached_arrays, cached_scene
 from ..camera import project
 from ..config import ShotConfig, preset_names
 from ..errors import BouncecompError, InputError
 from ..export import check_output_root, write_shot
 from ..physics import World
-from ..pipeline import Shot, render_shot, throw_into
+from ..pipeline import Shot, render_frames, throw_into
 
 log = logging.getLogger("bouncecomp")
 
@@ -171,6 +171,9 @@ class PlaceSession:
         if options.get("ball") and options["ball"] not in self.balls:
             self.balls.append(options["ball"])  # a .toml file given on the command line
         self.initial = self._initial_throw(options)
+        # The render process gets ready while the scene is estimated, and stays for every render of the page.
+        self._store = cached_arrays if options.get("cache") is not False else None
+        self._renderer(self.base_config)
         # Through the scene cache (unless --no-cache): placing a throw into a photo again starts at once.
         self.scene = cached_scene(self.photo, self.base_config, use_cache=options.get("cache") is not False,
                                   on_stage=on_stage)
@@ -232,6 +235,24 @@ class PlaceSession:
         with self._physics:
             return throw_into(self.scene, cfg, world=self._world, on_stage=on_stage)
 
+    def _renderer(self, cfg: ShotConfig):
+        """The render process for a shot of ``cfg`` (``render.process.start``: one kept for the session), or None."""
+        from ..image import photo_pixels
+        from ..render.process import start
+
+        return None if cfg.export.preview else start(cfg.ball, cfg.render.platform, pixels=photo_pixels(self.photo),
+                                                     store=self._store)
+
+    def render(self, cfg: ShotConfig, on_stage) -> tuple[Path, int]:
+        """Throw, render and write one shot as `bouncecomp render` would (each frame written as it renders);
+        its folder and frame count."""
+        shot = self.throw(cfg, on_stage)
+        t0 = time.perf_counter()
+        folder = write_shot(shot, self.out_dir, frames=render_frames(shot, on_stage=on_stage,
+                                                                     renderer=self._renderer(cfg)))
+        on_stage("export", time.perf_counter() - t0 - shot.timings["render"])
+        return folder, len(shot.frames)
+
 
 class _Renders:
     """One render at a time, on one long-lived thread (a GL context is current in one thread)."""
@@ -277,11 +298,8 @@ class _Renders:
             cfg = self._jobs.get()
             t0 = time.perf_counter()
             try:
-                shot = render_shot(self.session.throw(cfg, self._stage), on_stage=self._stage)
-                t1 = time.perf_counter()
-                folder = write_shot(shot, self.session.out_dir)
-                self._stage("export", time.perf_counter() - t1)
-                end = {"state": "done", "output": str(folder), "frames": len(shot.frames)}
+                folder, frames = self.session.render(cfg, self._stage)
+                end = {"state": "done", "output": str(folder), "frames": frames}
             except BouncecompError as exc:
                 end = {"state": "failed", "error": str(exc)}
             except Exception as exc:  # noqa: BLE001 - a failed render is reported on the page, the server goes on

@@ -475,10 +475,8 @@ def render_frame(K: Intrinsics, positions, orientations, ball: Ball, scene_mesh:
     quats = np.asarray(orientations, dtype=np.float64).reshape(-1, 4)
     if len(centers) != len(quats) or not len(centers):
         raise ValueError(f"{len(centers)} positions but {len(quats)} orientations (need the same, >= 1)")
-    n = len(centers)
     r = float(ball.radius)
     rig = lights or default_rig()
-    finite = np.isfinite(centers).all(axis=1)
     wins = [_window(c, r, K) for c in centers]
     seen = [w for w in wins if w is not None]
     ball_box = functools.reduce(Window.union, seen) if seen else None
@@ -487,29 +485,40 @@ def render_frame(K: Intrinsics, positions, orientations, ball: Ball, scene_mesh:
     if scene_depth is None and scene_mesh is not None:
         scene_depth = mesh_scene_depth(K, scene_mesh, settings.platform)
         stage = _get_stage(settings.platform)
-    light_angle = shadows.light_half_angle(settings.shadow_softness)
-    shadow_box = None
-    if settings.shadow and scene_depth is not None and finite.any():
-        probe = scene_depth.probe
-        shadow_box = shadows.shadow_window(K, centers[finite], r, rig.to_light, light_angle, probe.z, probe.K)
-
     crop = BallCrop.empty()
     if ball_box is not None:
         stage = stage or _get_stage(settings.platform)
         crop = _render_ball(stage, K, centers, quats, wins, ball_box, scene_depth, ball, s, rig,
                             settings.platform)
-    matte = ShadowCrop.empty()
-    if shadow_box is not None:
-        # One sample per pixel: the shadow is soft by construction (its penumbra spans
-        # pixels), so supersampling it would cost s^2 for edges no one sees.
-        x0, y0 = shadow_box.x0, shadow_box.y0
-        P, N, valid = shadows.receivers(scene_depth.sample(K, shadow_box, 1),
-                                        K.cropped(x0, y0, shadow_box.w, shadow_box.h))
-        acc = np.zeros(P.shape[:2], np.float32)
-        for c in centers:
-            acc += shadows.shadow_matte(P, N, valid, c, r, rig, light_angle) if np.isfinite(c).all() else 1.0
-        matte = _tight(acc / n, x0, y0)
-    return crop, matte
+    return crop, shadow_layer(K, centers, r, settings, rig, scene_depth)
+
+
+def shadow_layer(K: Intrinsics, positions, radius: float, settings: RenderSettings, lights: LightRig,
+                 scene_depth: SceneDepth | None) -> ShadowCrop:
+    """The shadow matte of one output frame: the ball (``radius`` m) at the N sub-frame ``positions`` (N, 3),
+    lit by ``lights``, on ``scene_depth``; empty without a scene or with ``settings.shadow`` off.
+
+    :func:`render_frame`'s shadow, in NumPy alone (no GL): a process that renders the ball elsewhere
+    (``render.process``) computes it itself, the same bits."""
+    centers = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
+    finite = np.isfinite(centers).all(axis=1)
+    if not (settings.shadow and scene_depth is not None and finite.any()):
+        return ShadowCrop.empty()
+    r = float(radius)
+    light_angle = shadows.light_half_angle(settings.shadow_softness)
+    probe = scene_depth.probe
+    shadow_box = shadows.shadow_window(K, centers[finite], r, lights.to_light, light_angle, probe.z, probe.K)
+    if shadow_box is None:
+        return ShadowCrop.empty()
+    # One sample per pixel: the shadow is soft by construction (its penumbra spans
+    # pixels), so supersampling it would cost s^2 for edges no one sees.
+    x0, y0 = shadow_box.x0, shadow_box.y0
+    P, N, valid = shadows.receivers(scene_depth.sample(K, shadow_box, 1),
+                                    K.cropped(x0, y0, shadow_box.w, shadow_box.h))
+    acc = np.zeros(P.shape[:2], np.float32)
+    for c in centers:
+        acc += shadows.shadow_matte(P, N, valid, c, r, lights, light_angle) if np.isfinite(c).all() else 1.0
+    return _tight(acc / len(centers), x0, y0)
 
 
 def _tight(matte: np.ndarray, x0: int, y0: int) -> ShadowCrop:
