@@ -133,6 +133,31 @@ def _scene(z, valid, K, cfg: ShotConfig, upright=None):
     return build_geometry(depth, K, cfg, cfg.camera, upright, measured=False)
 
 
+def sample_setup(s: dict, i: int, synth_cfg):
+    """(intrinsics, ShotConfig, upright, Launch) of sample ``i`` as every simulated row throws it: the
+    sample's ball, surface and launch, physics for the networks' 30 states, and with a product-scene
+    annotation (``down0``) the camera and gravity the shot's scene was built with (``upright``, else None)."""
+    from ..physics import Launch
+    from ..resim.nets import T
+    from ..synth.samples import ball_from_params, surface_from_params
+
+    K = _sample_intrinsics(s, i)
+    ball = ball_from_params(s["ball"][i], s["ball_params"][i])
+    surface = surface_from_params(s["surface"][i], s["surface_params"][i])
+    # The networks see 1.5 s as 30 states, the last at 1.45 s: simulate exactly that long.
+    physics = PhysicsSettings(substep_hz=synth_cfg.substep_hz, duration=(T - 1) / float(synth_cfg.fps))
+    cfg = ShotConfig(ball=ball, surface=surface, physics=physics, geometry=GeometrySettings(),
+                     seed=int(s["index"][i]))
+    upright = None
+    if "down0" in s:  # a product-scene annotation: every row in the scene a shot builds, as X0 was
+        from ..synth.dataset import product_camera
+
+        camera, upright = product_camera(s["down0"][i], float(s["confidence0"][i]), cfg.camera)
+        cfg = replace(cfg, camera=camera)
+    launch = Launch(*(s[k][i].astype(np.float64) for k in ("launch_position", "launch_velocity", "launch_spin")))
+    return K, cfg, upright, launch
+
+
 def run_methods(s: dict, i: int, *, prior: np.ndarray, equalise, regressions: dict, synth_cfg,
                 only: Optional[set] = None, fallbacks: Optional[set] = None) -> dict:
     """Every row's (T, 3) trajectory for sample ``i`` (``2D regression``: (T, 2) normalised pixels).
@@ -145,27 +170,12 @@ def run_methods(s: dict, i: int, *, prior: np.ndarray, equalise, regressions: di
     import torch
 
     from ..depth.base import DepthMap
-    from ..physics import Launch
     from ..resim.nets import T, project_uv
     from ..resim.resimulate import network_states, resimulate
-    from ..synth.samples import ball_from_params, surface_from_params
     from ..trajectory import Trajectory
 
-    K = _sample_intrinsics(s, i)
-    hz = float(synth_cfg.fps)
-    ball = ball_from_params(s["ball"][i], s["ball_params"][i])
-    surface = surface_from_params(s["surface"][i], s["surface_params"][i])
-    # The networks see 1.5 s as 30 states, the last at 1.45 s: simulate exactly that long.
-    physics = PhysicsSettings(substep_hz=synth_cfg.substep_hz, duration=(T - 1) / hz)
-    seed = int(s["index"][i])
-    cfg = ShotConfig(ball=ball, surface=surface, physics=physics, geometry=GeometrySettings(), seed=seed)
-    upright = None
-    if "down0" in s:  # a product-scene annotation: every row in the scene a shot builds, as X0 was
-        from ..synth.dataset import product_camera
-
-        camera, upright = product_camera(s["down0"][i], float(s["confidence0"][i]), cfg.camera)
-        cfg = replace(cfg, camera=camera)
-    launch = Launch(*(s[k][i].astype(np.float64) for k in ("launch_position", "launch_velocity", "launch_spin")))
+    K, cfg, upright, launch = sample_setup(s, i, synth_cfg)
+    hz, seed = float(synth_cfg.fps), cfg.seed
     x0 = s["trajectory0"][i].astype(np.float64)
     nan = np.full((T, 3), np.nan)
     out = {"Dataset prior": x0[:1] + prior, "Depth + fwdS.": x0}
