@@ -237,7 +237,7 @@ def start(ball, platform: str = "auto", store=None, pixels: Optional[int] = None
     is alive and was started with the same ``platform``, ``store`` (the maps it reads and keeps; a
     ``--no-cache`` shot gets one without) and environment (where the cache is, the GL platform's settings: it
     read them when it started). The next shot then pays nothing to start it; it is killed when this process
-    exits. It holds about 250 MiB while it waits.
+    exits. It holds about 200 MiB while it waits.
 
     None when the photo has more than MAX_PIXELS ``pixels`` (or they are unknown), when this process has no
     render process and already has pyrender (it renders warm itself), when ``BOUNCECOMP_RENDER_PROCESS=0``, or
