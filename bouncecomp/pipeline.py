@@ -498,14 +498,14 @@ def render_frames(shot: Shot, *, on_stage: Optional[StageCallback] = None, rende
     spent = time.perf_counter() - t0
     for i in range(len(frames)):
         t0 = time.perf_counter()
-        got = None
-        if remote is not None:
-            shadow = shadow_layer(shot.intrinsics, positions[i], cfg.ball.radius, rs, shot.lighting,
-                                  scene) if split else None
-            got = remote_call(lambda r: r.next_frame(i))
-            if got is not None and split:
-                got = (got[0], shadow)
-        ball, shadow = got if got is not None else render(i)
+        # The shadow first: the render process draws this frame's ball meanwhile.
+        shadow = (shadow_layer(shot.intrinsics, positions[i], cfg.ball.radius, rs, shot.lighting, scene)
+                  if split and remote is not None else None)
+        got = remote_call(lambda r: r.next_frame(i))
+        if got is None:
+            ball, shadow = render(i)
+        else:
+            ball, shadow = got[0], shadow if split else got[1]
         shot.ball.append(ball)
         shot.shadow.append(shadow)
         spent += time.perf_counter() - t0

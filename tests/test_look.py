@@ -333,6 +333,7 @@ def test_maps_drawn_on_a_thread_are_the_maps_drawn_here_and_drawn_once(monkeypat
     ball = replace(PLAIN, pattern="tennis", color=(0.8, 0.9, 0.2), secondary_color=(0.95, 0.95, 0.95))
     here = textures._draw("tennis", ball.color, ball.secondary_color, 256)
     monkeypatch.setattr(textures, "_TEXTURES", {})
+    monkeypatch.setattr(textures, "_DRAWING", {})  # another test's draw_soon whose shot then failed
     calls = []
     real = textures._draw
 
@@ -382,6 +383,7 @@ def test_maps_kept_in_the_store_are_read_at_once_not_drawn_on_a_thread(monkeypat
         return kept[key]
 
     monkeypatch.setattr(textures, "_TEXTURES", {})
+    monkeypatch.setattr(textures, "_DRAWING", {})  # another test's draw_soon whose shot then failed
     textures.draw_soon(ball, 128, store=store)  # not kept yet: drawn on the thread
     first = textures.ball_texture(ball, 128, store=store)
     assert len(made) == 1 and not textures._DRAWING

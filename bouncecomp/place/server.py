@@ -172,7 +172,10 @@ class PlaceSession:
             self.balls.append(options["ball"])  # a .toml file given on the command line
         self.initial = self._initial_throw(options)
         # The render process gets ready while the scene is estimated, and stays for every render of the page.
+        from ..image import photo_pixels
+
         self._store = cached_arrays if options.get("cache") is not False else None
+        self._pixels = photo_pixels(self.photo)  # read once: the render process's rule looks at every render
         self._renderer(self.base_config)
         # Through the scene cache (unless --no-cache): placing a throw into a photo again starts at once.
         self.scene = cached_scene(self.photo, self.base_config, use_cache=options.get("cache") is not False,
@@ -237,10 +240,9 @@ class PlaceSession:
 
     def _renderer(self, cfg: ShotConfig):
         """The render process for a shot of ``cfg`` (``render.process.start``: one kept for the session), or None."""
-        from ..image import photo_pixels
         from ..render.process import start
 
-        return None if cfg.export.preview else start(cfg.ball, cfg.render.platform, pixels=photo_pixels(self.photo),
+        return None if cfg.export.preview else start(cfg.ball, cfg.render.platform, pixels=self._pixels,
                                                      store=self._store)
 
     def render(self, cfg: ShotConfig, on_stage) -> tuple[Path, int]:
