@@ -683,3 +683,32 @@ def test_the_shadow_alone_is_the_frames_shadow_and_the_ball_does_not_depend_on_i
     assert none.matte.size == 0
     assert np.array_equal(no_shadow.rgba, ball.rgba) and np.array_equal(no_shadow.depth, ball.depth)
     assert shadow_layer(K, sub, PLAIN.radius, RenderSettings(), OVERHEAD, None).matte.size == 0
+
+
+@pytest.mark.parametrize("centred", [True, False])
+def test_receivers_cut_from_kept_tiles_are_the_windows_own_bits(centred):
+    # A shot asks for the receivers of one window a frame; SceneDepth keeps them in tiles. Whatever the
+    # window (across tiles, at the image's edges, a pixel or two wide, asked again), the points, normals
+    # and valid mask are the bits shadow.receivers gives for that window's depth alone.
+    from bouncecomp.render.composite import Window
+    from bouncecomp.render.shadow import receivers
+
+    rng = np.random.default_rng(11 if centred else 12)
+    W, H = 203, 151
+    cx, cy = ((W - 1) / 2, (H - 1) / 2) if centred else (97.318, 80.771)
+    Kt = Intrinsics(180.0, 180.0, cx, cy, W, H, "test")
+    z = 1.5 + 0.5 * np.sin(np.arange(W) / 9.0)[None, :] + 0.3 * np.cos(np.arange(H) / 7.0)[:, None]
+    z[:, 120:] += 0.8                                    # an occlusion edge
+    z[rng.random((H, W)) < 0.05] = 0                     # holes: no surface
+    depth = SceneDepth(z.astype(np.float32), Kt)
+    windows = [Window(0, 0, W, H), Window(60, 50, 90, 70), Window(60, 50, 90, 70), Window(0, 0, 1, 1),
+               Window(W - 2, H - 2, 2, 2), Window(130, 3, 3, 140)]
+    for _ in range(30):
+        x0, y0 = int(rng.integers(0, W - 1)), int(rng.integers(0, H - 1))
+        windows.append(Window(x0, y0, int(rng.integers(1, W - x0 + 1)), int(rng.integers(1, H - y0 + 1))))
+    for win in windows:
+        alone = receivers(depth.sample(Kt, win, 1), Kt.cropped(win.x0, win.y0, win.w, win.h))
+        for cut, own in zip(depth.receivers(Kt, win), alone):
+            assert cut.dtype == own.dtype and cut.shape == own.shape and cut.tobytes() == own.tobytes()
+    if centred:  # the tiles were used, not the whole-window fallback alone
+        assert depth._receivers[Kt]._tiles

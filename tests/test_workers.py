@@ -129,3 +129,14 @@ def test_a_worker_past_its_last_job_ends_quietly_on_sigterm(monkeypatch):
         assert signal.getsignal(signal.SIGTERM) == signal.SIG_DFL
     finally:
         signal.signal(signal.SIGTERM, before)
+
+
+def test_importing_the_package_shortens_openblas_idle_wait_and_keeps_a_users_value():
+    # OpenBLAS reads OPENBLAS_THREAD_TIMEOUT when NumPy loads it: the package sets it first, unless it is set.
+    code = "import bouncecomp, os, numpy; print(os.environ['OPENBLAS_THREAD_TIMEOUT'])"
+    env = {k: v for k, v in os.environ.items() if k != "OPENBLAS_THREAD_TIMEOUT"}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True)
+    assert out.stdout.split() == ["20"]
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         env={**env, "OPENBLAS_THREAD_TIMEOUT": "7"}, check=True)
+    assert out.stdout.split() == ["7"]

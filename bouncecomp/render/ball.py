@@ -513,8 +513,7 @@ def shadow_layer(K: Intrinsics, positions, radius: float, settings: RenderSettin
     # One sample per pixel: the shadow is soft by construction (its penumbra spans
     # pixels), so supersampling it would cost s^2 for edges no one sees.
     x0, y0 = shadow_box.x0, shadow_box.y0
-    P, N, valid = shadows.receivers(scene_depth.sample(K, shadow_box, 1),
-                                    K.cropped(x0, y0, shadow_box.w, shadow_box.h))
+    P, N, valid = scene_depth.receivers(K, shadow_box)
     acc = np.zeros(P.shape[:2], np.float32)
     for c in centers:
         acc += shadows.shadow_matte(P, N, valid, c, r, lights, light_angle) if np.isfinite(c).all() else 1.0

@@ -30,6 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..camera import Intrinsics
+from . import shadow
 from .composite import Window
 
 PROBE_SIDE = 480
@@ -109,6 +110,18 @@ class SceneDepth:
                 z = self.z[np.ix_(rows, cols)]
                 out += (wy * wx) * ((z > 0) & (z < limit))
         return out
+
+    def receivers(self, K: Intrinsics, win: Window) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``shadow.receivers`` of this depth at photo window ``win`` seen through K (one sample a pixel):
+        the same bits, from tiles kept per K, so a pixel shared by the windows of many frames is done once."""
+        cache = self._receivers.get(K)
+        if cache is None:
+            cache = self._receivers[K] = shadow.Receivers(lambda w: self.sample(K, w, 1), K)
+        return cache.window(win)
+
+    @functools.cached_property
+    def _receivers(self) -> dict:
+        return {}
 
     @functools.cached_property
     def probe(self) -> "SceneDepth":

@@ -144,31 +144,39 @@ def receivers(z: np.ndarray, K: Intrinsics) -> tuple[np.ndarray, np.ndarray, np.
     Normals come from one-sided differences, on each axis the side whose depth
     changes least: across an occlusion edge the other side would tilt the normal
     into the gap. They face the camera; where a pixel has no valid neighbour on
-    an axis, it faces the camera along its ray.
+    an axis (the window's own edge counts as none), it faces the camera along its ray.
     """
     z = np.asarray(z, np.float32)
     h, w = z.shape
+    return _receivers(z, *_ray_slopes(K, w, h))
+
+
+def _ray_slopes(K: Intrinsics, w: int, h: int) -> tuple[np.ndarray, np.ndarray]:
+    """(w,) x / z and (h,) y / z, float32, of the rays through the pixel centres of an image seen through K."""
+    u = (np.arange(w, dtype=np.float32) - np.float32(K.cx)) / np.float32(K.fx)
+    v = (np.arange(h, dtype=np.float32) - np.float32(K.cy)) / np.float32(K.fy)
+    return u, v
+
+
+def _receivers(z: np.ndarray, u: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`receivers` of depth z (h, w) float32 with the rays' slopes u (w,) and v (h,)."""
+    h, w = z.shape
     valid = z > 0
-    u = ((np.arange(w, dtype=np.float32) - np.float32(K.cx)) / np.float32(K.fx))[None, :]
-    v = ((np.arange(h, dtype=np.float32) - np.float32(K.cy)) / np.float32(K.fy))[:, None]
+    u = u[None, :]
+    v = v[:, None]
     P = np.empty((h, w, 3), np.float32)
     P[..., 0], P[..., 1], P[..., 2] = u * z, v * z, z
 
     def tangent(axis: int) -> tuple[np.ndarray, np.ndarray]:
-        # Differences to the next sample along ``axis``, padded with an invalid last one.
-        d = np.diff(P, axis=axis)
-        ok = np.diff(valid.astype(np.int8), axis=axis) == 0
-        ok &= valid[(slice(None), slice(1, None)) if axis == 1 else (slice(1, None), slice(None))]
-        pad_d = [(0, 0)] * 3
-        pad_d[axis] = (1, 1)
-        d = np.pad(d, pad_d)
-        pad_o = [(0, 0)] * 2
-        pad_o[axis] = (1, 1)
-        ok = np.pad(ok, pad_o)
+        # Differences to the previous and to the next sample along ``axis``; none past the ends.
         lo = (slice(None), slice(None, -1)) if axis == 1 else (slice(None, -1), slice(None))
         hi = (slice(None), slice(1, None)) if axis == 1 else (slice(1, None), slice(None))
-        back, fwd = d[lo], d[hi]           # to the previous sample, to the next one
-        ok_b, ok_f = ok[lo], ok[hi]
+        back, fwd = np.zeros_like(P), np.zeros_like(P)
+        ok_b, ok_f = np.zeros((h, w), bool), np.zeros((h, w), bool)
+        np.subtract(P[hi], P[lo], out=back[hi])
+        fwd[lo] = back[hi]
+        np.logical_and(valid[hi], valid[lo], out=ok_b[hi])
+        ok_f[lo] = ok_b[hi]
         use_b = ok_b & (~ok_f | (np.abs(back[..., 2]) < np.abs(fwd[..., 2])))
         return np.where(use_b[..., None], back, fwd), ok_b | ok_f
 
@@ -186,6 +194,74 @@ def receivers(z: np.ndarray, K: Intrinsics) -> tuple[np.ndarray, np.ndarray, np.
     n = np.where(good[..., None], n, facing)
     n *= np.where(_dot(n, P) > 0, -1.0, 1.0).astype(np.float32)[..., None]
     return P, n, valid
+
+
+class Receivers:
+    """:func:`receivers` of windows of one photo-sized depth image, each pixel's work done once.
+
+    A shot asks for the receivers of a window around the shadow at every frame, and
+    the windows of successive frames overlap. Every value at a pixel depends only on
+    that pixel and its neighbours, so this keeps them in tiles of ``TILE`` pixels, each
+    computed with a one-pixel border so that its pixels are those of the whole image,
+    and a window is cut from them. Only the window's own edge differs (there the
+    window has no outer neighbour): its normals are computed again from the two rows
+    or columns at each side. The results are the same bits as :func:`receivers` of the
+    window's depth; where they could not be (a window under 3 pixels across, or the
+    cropped intrinsics' rays not the same floats as the whole image's), the window is
+    computed whole.
+
+    depth_of: Window -> (h, w) depth of those pixels of the image (``SceneDepth.sample``).
+    """
+
+    TILE = 64
+
+    def __init__(self, depth_of, K: Intrinsics):
+        self._depth_of = depth_of
+        self.K = K
+        self.u, self.v = _ray_slopes(K, K.width, K.height)
+        self._tiles: dict[tuple[int, int], tuple[np.ndarray, ...]] = {}
+
+    def _tile(self, ty: int, tx: int) -> tuple[np.ndarray, ...]:
+        t = self._tiles.get((ty, tx))
+        if t is None:
+            T, W, H = self.TILE, self.K.width, self.K.height
+            r0, c0 = ty * T, tx * T
+            r1, c1 = min(H, r0 + T), min(W, c0 + T)
+            hr0, hc0, hr1, hc1 = max(0, r0 - 1), max(0, c0 - 1), min(H, r1 + 1), min(W, c1 + 1)
+            z = np.asarray(self._depth_of(Window(hc0, hr0, hc1 - hc0, hr1 - hr0)), np.float32)
+            P, N, valid = _receivers(z, self.u[hc0:hc1], self.v[hr0:hr1])
+            inner = (slice(r0 - hr0, r1 - hr0), slice(c0 - hc0, c1 - hc0))
+            t = (z[inner], P[inner], N[inner], valid[inner])
+            self._tiles[(ty, tx)] = t      # the same values whichever thread computed it first
+        return t
+
+    def window(self, win: Window) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """:func:`receivers` of the image's depth in ``win``: points, normals (h, w, 3) and valid (h, w)."""
+        x0, y0, w, h = win.x0, win.y0, win.w, win.h
+        u, v = _ray_slopes(self.K.cropped(x0, y0, w, h), w, h)
+        if (w < 3 or h < 3 or not np.array_equal(u, self.u[x0:x0 + w])
+                or not np.array_equal(v, self.v[y0:y0 + h])):
+            return receivers(self._depth_of(win), self.K.cropped(x0, y0, w, h))
+        z = np.empty((h, w), np.float32)
+        P = np.empty((h, w, 3), np.float32)
+        N = np.empty((h, w, 3), np.float32)
+        valid = np.empty((h, w), bool)
+        T = self.TILE
+        for ty in range(y0 // T, (y0 + h - 1) // T + 1):
+            for tx in range(x0 // T, (x0 + w - 1) // T + 1):
+                tz, tP, tN, tvalid = self._tile(ty, tx)
+                r0, c0 = max(y0, ty * T), max(x0, tx * T)
+                r1, c1 = min(y0 + h, (ty + 1) * T), min(x0 + w, (tx + 1) * T)
+                dst = (slice(r0 - y0, r1 - y0), slice(c0 - x0, c1 - x0))
+                src = (slice(r0 - ty * T, r1 - ty * T), slice(c0 - tx * T, c1 - tx * T))
+                z[dst], P[dst], N[dst], valid[dst] = tz[src], tP[src], tN[src], tvalid[src]
+        # The window's edge, one-sided there as in the window alone: its first two and last two
+        # rows as one image (rows 0 and 3 see only their neighbour on the window's side), then
+        # the same for its columns.
+        rows, cols = [0, 1, h - 2, h - 1], [0, 1, w - 2, w - 1]
+        N[[0, -1]] = _receivers(z[rows], u, v[rows])[1][[0, 3]]
+        N[:, [0, -1]] = _receivers(z[:, cols], u[cols], v)[1][:, [0, 3]]
+        return P, N, valid
 
 
 # ---------------------------------------------------------------------------
