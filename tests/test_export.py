@@ -560,6 +560,39 @@ def test_an_ffmpeg_failure_is_a_shot_error_and_writes_nothing(base_shot, tmp_pat
     assert list(out.iterdir()) == []
 
 
+def test_the_strobe_is_written_while_the_encoders_finish_and_its_failure_stops_them(base_shot, tmp_path,
+                                                                                     monkeypatch):
+    # The MP4 and the GIF finish in their own processes while the strobe is drawn; a strobe that fails
+    # kills them and leaves no output, no GIF frames and no encoder running.
+    started, aborted = [], []
+    for cls in (export.FFmpegPipe, export.PreviewGif):
+        finish, abort = cls.finish, cls.abort
+        monkeypatch.setattr(cls, "finish", lambda self, f=finish: (started.append(self), f(self))[1])
+        monkeypatch.setattr(cls, "abort", lambda self, a=abort: (aborted.append(self), a(self))[1])
+
+    def strobe(shot, path):
+        assert {type(p) for p in started} == {export.FFmpegPipe, export.PreviewGif}
+        assert all(p._proc is not None for p in started)  # both encoders already running to the end
+        raise OSError("disk full")
+
+    monkeypatch.setattr(export, "write_strobe", strobe)
+    out = tmp_path / "out"
+    with pytest.raises(OSError, match="disk full"):
+        write_shot(base_shot, out)
+    assert aborted == started and all(p._proc.poll() is not None for p in started)
+    assert list(out.iterdir()) == []
+
+
+def test_a_gif_ffmpeg_cannot_write_is_a_shot_error_and_leaves_no_frames_behind(tmp_path):
+    gif = export.PreviewGif(tmp_path / "x.gif", 64, 48, 10.0)
+    gif.send(0, np.zeros((48, 64, 3), np.uint8))
+    (tmp_path / "x.gif").mkdir()  # the output's name taken by a folder: ffmpeg cannot write it
+    gif.finish()
+    with pytest.raises(ShotError, match="ffmpeg failed"):
+        gif.close()
+    assert [p.name for p in tmp_path.iterdir()] == ["x.gif"]  # the kept frames' raw file is gone
+
+
 def test_an_ffmpeg_that_dies_midway_is_a_shot_error_at_the_next_send_or_close(tmp_path):
     # Frames reach ffmpeg from the pipe's own thread: its failure must still surface, once.
     pipe = export.h264_writer(tmp_path / "x.mp4", 64, 48, 24.0)

@@ -312,6 +312,14 @@ class FFmpegPipe:
         self._log.close()
         return error
 
+    def finish(self) -> None:
+        """Send ffmpeg the end of its input and let it finish the file in its own time; ``close`` waits for it."""
+        self._drain()
+        try:
+            self._proc.stdin.close()
+        except OSError:
+            pass
+
     def close(self) -> None:
         error = self._finish()
         if error is not None:
@@ -392,6 +400,9 @@ class PreviewGif:
         self._count = 0
         self._thread = ThreadPoolExecutor(1, thread_name_prefix="bouncecomp-gif")  # one: the frames stay in order
         self._pending: deque = deque()
+        self._finished = False
+        self._proc: subprocess.Popen | None = None
+        self._log = None
 
     def send(self, index: int, rgb: np.ndarray) -> None:
         """Offer frame ``index`` (H, W, 3) uint8; only every ``step``-th is kept."""
@@ -416,34 +427,52 @@ class PreviewGif:
             self._thread.shutdown(wait=True, cancel_futures=True)
             self._raw.close()
 
+    def finish(self) -> None:
+        """Start the ffmpeg run that makes the GIF from the frames kept (without waiting); ``close`` waits."""
+        if self._proc is not None or self._finished:
+            return
+        self._finished = True
+        self._drain()
+        if not self._count:
+            return
+        src = [*_raw_input("rgb24", *self.size, self.fps)[:-1], str(self._raw_path)]
+        # One ffmpeg run: the palette of all frames, then the frames mapped onto it (the same
+        # bytes as making the palette in a run of its own first, one start and one read less).
+        # diff_mode=rectangle re-encodes only the changed box of each frame: the plate
+        # is static, so the file stays small and the background does not shimmer.
+        self._log = tempfile.TemporaryFile()
+        self._proc = subprocess.Popen(
+            [ffmpeg_exe(), "-hide_banner", "-nostdin", "-loglevel", "error", "-y", *src, "-lavfi",
+             "[0:v]split[a][b];[a]palettegen=stats_mode=full[p];[b][p]paletteuse=dither=sierra2_4a:diff_mode=rectangle",
+             "-loop", "0", str(self.path)],
+            stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=self._log)
+
     def close(self) -> None:
         try:
-            self._drain()
-            src = [*_raw_input("rgb24", *self.size, self.fps)[:-1], str(self._raw_path)]
-            if self._count:
-                # One ffmpeg run: the palette of all frames, then the frames mapped onto it (the same
-                # bytes as making the palette in a run of its own first, one start and one read less).
-                # diff_mode=rectangle re-encodes only the changed box of each frame: the plate
-                # is static, so the file stays small and the background does not shimmer.
-                self._run([*src, "-lavfi", "[0:v]split[a][b];[a]palettegen=stats_mode=full[p];"
-                           "[b][p]paletteuse=dither=sierra2_4a:diff_mode=rectangle", "-loop", "0"], self.path)
+            self.finish()
+            if self._proc is not None and self._proc.wait() != 0:
+                self._log.seek(0)
+                tail = self._log.read().decode(errors="replace").strip().splitlines()[-3:]
+                raise ShotError(f"ffmpeg failed (exit {self._proc.returncode}): {' / '.join(tail) or 'no message'}",
+                                path=self.path)
         finally:
-            self._raw_path.unlink(missing_ok=True)
+            self._end()
 
     def abort(self) -> None:
         try:
             self._drain()
         except Exception:  # noqa: BLE001 - aborting already: the first failure is the one raised
             pass
-        self._raw_path.unlink(missing_ok=True)
+        if self._proc is not None and self._proc.poll() is None:
+            self._proc.kill()
+        self._end()
 
-    @staticmethod
-    def _run(args: list[str], out: Path) -> None:
-        r = subprocess.run([ffmpeg_exe(), "-hide_banner", "-nostdin", "-loglevel", "error", "-y", *args, str(out)],
-                           stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-        if r.returncode != 0:
-            tail = r.stderr.decode(errors="replace").strip().splitlines()[-3:]
-            raise ShotError(f"ffmpeg failed (exit {r.returncode}): {' / '.join(tail) or 'no message'}", path=out)
+    def _end(self) -> None:
+        if self._proc is not None:
+            self._proc.wait()
+        if self._log is not None:
+            self._log.close()
+        self._raw_path.unlink(missing_ok=True)
 
 
 # ---------------------------------------------------------------------------
@@ -571,15 +600,16 @@ def _sequence(pass_name: str, pattern: str, first: int, count: int, **info) -> d
             "frame_count": count, **info}
 
 
-def _write_frames(shot, tmp: Path, stem: str, frames: Iterable[int], n: int) -> list[dict]:
+def _write_frames(shot, tmp: Path, stem: str, frames: Iterable[int], n: int) -> tuple[list[dict], list]:
     """Stream the ``n`` frames to every per-frame output as ``frames`` yields their indices (a frame's
-    layers are then in ``shot.ball`` and ``shot.shadow``); return the outputs' "outputs" entries."""
+    layers are then in ``shot.ball`` and ``shot.shadow``); return the outputs' "outputs" entries and the
+    video encoders still finishing their files (the caller writes the strobe meanwhile, then ``close_all``)."""
     ex = shot.config.export
     K = shot.intrinsics
     W, H = K.width, K.height
     start, bits = ex.start_frame, ex.bit_depth
     if not n or not (ex.frames or ex.video or ex.exr or ex.prores or ex.gif):
-        return []
+        return [], []
     outputs: list[dict] = []
     srgb = {"colour": "sRGB", "alpha": "straight"}
     matte = {"channels": "Y", "colour": "sRGB-encoded transmission matte, 1 = no shadow: multiply over the plate"}
@@ -661,9 +691,8 @@ def _write_frames(shot, tmp: Path, stem: str, frames: Iterable[int], n: int) -> 
                 files.submit(write_exr, tmp / "exr" / frame_name(stem, "", number, "exr"),
                              exr_channels(ball, shadow, W, H))
         files.wait()
-        while pipes:
-            pipes[0].close()  # finishes the file; raises if ffmpeg failed
-            pipes.pop(0)
+        for p in pipes:
+            p.finish()  # each encoder finishes its file in its own process; write_shot waits (close_all)
     except BaseException:
         for p in pipes:
             p.abort()
@@ -673,7 +702,19 @@ def _write_frames(shot, tmp: Path, stem: str, frames: Iterable[int], n: int) -> 
     if gif:
         outputs.append({"pass": "preview", "path": f"{stem}_preview.gif", "format": "gif",
                         "size": list(gif.size), "fps": round(gif.fps, 3), "frame_step": gif.step})
-    return outputs
+    return outputs, pipes
+
+
+def close_all(pipes: list) -> None:
+    """Wait for each encoder to finish its file, in order; raise the first failure, killing the rest."""
+    try:
+        while pipes:
+            pipes[0].close()  # raises if ffmpeg failed
+            pipes.pop(0)
+    except BaseException:
+        for p in pipes:
+            p.abort()
+        raise
 
 
 def write_strobe(shot, path: Path) -> list[int]:
@@ -760,13 +801,19 @@ def write_shot(shot, out_root: str | Path, *, name: str | None = None,
         # Rendered already (the frames its layers hold), or rendered as it is written (all of them).
         count = len(shot.ball) if frames is None else len(shot.frames)
         frames = iter(range(count) if frames is None else frames)
-        outputs = [] if preview else _write_frames(shot, tmp, stem, frames, count)
-        for _ in frames:  # a shot without per-frame outputs (a preview) is still rendered, for its strobe
-            pass
-        if cfg.export.strobe and shot.ball:
-            shown = write_strobe(shot, tmp / f"{stem}_strobe.png")
-            outputs.append({"pass": "strobe", "path": f"{stem}_strobe.png", "format": "png", "colour": "sRGB",
-                            "frames": [start + i for i in shown]})
+        outputs, finishing = ([], []) if preview else _write_frames(shot, tmp, stem, frames, count)
+        try:
+            for _ in frames:  # a shot without per-frame outputs (a preview) is still rendered, for its strobe
+                pass
+            if cfg.export.strobe and shot.ball:  # while the encoders finish
+                shown = write_strobe(shot, tmp / f"{stem}_strobe.png")
+                outputs.append({"pass": "strobe", "path": f"{stem}_strobe.png", "format": "png",
+                                "colour": "sRGB", "frames": [start + i for i in shown]})
+        except BaseException:
+            for p in finishing:
+                p.abort()
+            raise
+        close_all(finishing)
         if not preview:
             outputs += write_handoff(shot, tmp, stem)
         outputs += [{"pass": "trajectory", "path": "trajectory.json", "format": "json"},
