@@ -685,14 +685,16 @@ def test_the_shadow_alone_is_the_frames_shadow_and_the_ball_does_not_depend_on_i
     assert shadow_layer(K, sub, PLAIN.radius, RenderSettings(), OVERHEAD, None).matte.size == 0
 
 
-@pytest.mark.parametrize("centred", [True, False])
-def test_receivers_cut_from_kept_tiles_are_the_windows_own_bits(centred):
+@pytest.mark.parametrize("centred, kept", [(True, None), (False, None), (True, 3)])
+def test_receivers_cut_from_kept_tiles_are_the_windows_own_bits(centred, kept, monkeypatch):
     # A shot asks for the receivers of one window a frame; SceneDepth keeps them in tiles. Whatever the
     # window (across tiles, at the image's edges, a pixel or two wide, asked again), the points, normals
     # and valid mask are the bits shadow.receivers gives for that window's depth alone.
     from bouncecomp.render.composite import Window
-    from bouncecomp.render.shadow import receivers
+    from bouncecomp.render.shadow import Receivers, receivers
 
+    if kept:  # a cache that must drop tiles and make them again
+        monkeypatch.setattr(Receivers, "KEPT", kept)
     rng = np.random.default_rng(11 if centred else 12)
     W, H = 203, 151
     cx, cy = ((W - 1) / 2, (H - 1) / 2) if centred else (97.318, 80.771)
@@ -711,4 +713,4 @@ def test_receivers_cut_from_kept_tiles_are_the_windows_own_bits(centred):
         for cut, own in zip(depth.receivers(Kt, win), alone):
             assert cut.dtype == own.dtype and cut.shape == own.shape and cut.tobytes() == own.tobytes()
     if centred:  # the tiles were used, not the whole-window fallback alone
-        assert depth._receivers[Kt]._tiles
+        assert 0 < len(depth._receivers[Kt]._tiles) <= (kept or Receivers.KEPT)

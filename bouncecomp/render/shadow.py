@@ -39,6 +39,8 @@ term. So the cost follows the shadow's size on screen, not the photo's.
 from __future__ import annotations
 
 import math
+import threading
+from collections import OrderedDict
 
 import numpy as np
 
@@ -211,28 +213,41 @@ class Receivers:
     computed whole.
 
     depth_of: Window -> (h, w) depth of those pixels of the image (``SceneDepth.sample``).
+    A tile keeps its depth and normals (17 bytes a pixel; the points are the depth times the
+    rays' slopes, made again per window), and at most ``KEPT`` tiles are kept, the least
+    recently used going first (a 1280x720 photo has 240; a 4K shot touches about 300).
     """
 
     TILE = 64
+    KEPT = 256
 
     def __init__(self, depth_of, K: Intrinsics):
         self._depth_of = depth_of
         self.K = K
         self.u, self.v = _ray_slopes(K, K.width, K.height)
-        self._tiles: dict[tuple[int, int], tuple[np.ndarray, ...]] = {}
+        self._tiles: OrderedDict[tuple[int, int], tuple[np.ndarray, ...]] = OrderedDict()
+        self._lock = threading.Lock()
 
     def _tile(self, ty: int, tx: int) -> tuple[np.ndarray, ...]:
+        with self._lock:
+            return self._tile_locked(ty, tx)
+
+    def _tile_locked(self, ty: int, tx: int) -> tuple[np.ndarray, ...]:
         t = self._tiles.get((ty, tx))
-        if t is None:
+        if t is not None:
+            self._tiles.move_to_end((ty, tx))
+        else:
             T, W, H = self.TILE, self.K.width, self.K.height
             r0, c0 = ty * T, tx * T
             r1, c1 = min(H, r0 + T), min(W, c0 + T)
             hr0, hc0, hr1, hc1 = max(0, r0 - 1), max(0, c0 - 1), min(H, r1 + 1), min(W, c1 + 1)
             z = np.asarray(self._depth_of(Window(hc0, hr0, hc1 - hc0, hr1 - hr0)), np.float32)
-            P, N, valid = _receivers(z, self.u[hc0:hc1], self.v[hr0:hr1])
+            _, N, valid = _receivers(z, self.u[hc0:hc1], self.v[hr0:hr1])
             inner = (slice(r0 - hr0, r1 - hr0), slice(c0 - hc0, c1 - hc0))
-            t = (z[inner], P[inner], N[inner], valid[inner])
-            self._tiles[(ty, tx)] = t      # the same values whichever thread computed it first
+            t = (z[inner].copy(), N[inner].copy(), valid[inner].copy())
+            self._tiles[(ty, tx)] = t
+            while len(self._tiles) > self.KEPT:
+                self._tiles.popitem(last=False)
         return t
 
     def window(self, win: Window) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -243,18 +258,19 @@ class Receivers:
                 or not np.array_equal(v, self.v[y0:y0 + h])):
             return receivers(self._depth_of(win), self.K.cropped(x0, y0, w, h))
         z = np.empty((h, w), np.float32)
-        P = np.empty((h, w, 3), np.float32)
         N = np.empty((h, w, 3), np.float32)
         valid = np.empty((h, w), bool)
         T = self.TILE
         for ty in range(y0 // T, (y0 + h - 1) // T + 1):
             for tx in range(x0 // T, (x0 + w - 1) // T + 1):
-                tz, tP, tN, tvalid = self._tile(ty, tx)
+                tz, tN, tvalid = self._tile(ty, tx)
                 r0, c0 = max(y0, ty * T), max(x0, tx * T)
                 r1, c1 = min(y0 + h, (ty + 1) * T), min(x0 + w, (tx + 1) * T)
                 dst = (slice(r0 - y0, r1 - y0), slice(c0 - x0, c1 - x0))
                 src = (slice(r0 - ty * T, r1 - ty * T), slice(c0 - tx * T, c1 - tx * T))
-                z[dst], P[dst], N[dst], valid[dst] = tz[src], tP[src], tN[src], tvalid[src]
+                z[dst], N[dst], valid[dst] = tz[src], tN[src], tvalid[src]
+        P = np.empty((h, w, 3), np.float32)
+        P[..., 0], P[..., 1], P[..., 2] = u[None, :] * z, v[:, None] * z, z  # as _receivers makes them
         # The window's edge, one-sided there as in the window alone: its first two and last two
         # rows as one image (rows 0 and 3 see only their neighbour on the window's side), then
         # the same for its columns.
