@@ -9,7 +9,9 @@ Rows (the shipped defaults: learned depth, ``--resim full``, tennis, 1.5 s at
 - ``cold``: ``bouncecomp PHOTO`` in a fresh process, as a user runs it, with an
   empty scene cache; its peak RSS, and the per-stage split from ``--json``;
 - ``warm``: the same shot again in one process after a first one (as a batch
-  worker or ``place`` runs them): compose, then write while rendering;
+  worker or ``place`` runs them): compose, then write while rendering; with the CPU
+  seconds of a warm shot in that process, in ffmpeg and in the render process
+  (steadier than wall time when the machine's speed swings);
 - ``second``: a second throw (another ``--speed``) on the same photo, fresh
   process, the scene cache filled by a first shot;
 - ``preview``: ``--preview`` in a fresh process, empty cache;
@@ -167,19 +169,40 @@ def main() -> None:
         # The CLI's own command, called in one process again and again (no scene cache: a batch
         # worker's photos differ).
         no_cache = ["--no-cache"] if has_option("--no-cache") else []
+        # With each shot's CPU seconds: its own process (all threads), the encoders it ran (ffmpeg,
+        # children that have exited) and the render process it keeps. The machine's speed swings
+        # (other guests take the cores), which moves wall time far more than CPU time.
         code = f"""
-import json, time
+import json, os, resource, time
 from bouncecomp.cli import app
-times = []
+
+def render_cpu():
+    try:
+        from bouncecomp.render.process import _KEPT
+        with open(f"/proc/{{_KEPT['process']._proc.pid}}/stat") as f:
+            fields = f.read().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    except Exception:
+        return 0.0
+
+def cpu():
+    own, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return [own.ru_utime + own.ru_stime, kids.ru_utime + kids.ru_stime, render_cpu()]
+
+times, cpus = [], []
 for k in range({n + 1}):
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), cpu()
     app([{str(args.photo)!r}, "--ball", "tennis", "--out", {str(tmp / 'warm')!r}, "-q", *{no_cache!r}],
         standalone_mode=False)
     times.append(time.perf_counter() - t0)
-print(json.dumps(times))
+    cpus.append([b - a for a, b in zip(c0, cpu())])
+print(json.dumps([times, cpus]))
 """
-        times = json.loads(run([sys.executable, "-c", code], next(fresh))[2].strip().splitlines()[-1])
+        times, cpus = json.loads(run([sys.executable, "-c", code], next(fresh))[2].strip().splitlines()[-1])
         print(f"warm in-process (2nd shot on) {med(times[1:]):6.2f} s   (first in that process {times[0]:.2f} s)")
+        print("  CPU a warm shot (s): " + ", ".join(
+            f"{name} {med(c[k] for c in cpus[1:]):.2f}"
+            for k, name in enumerate(("its process", "ffmpeg", "render process"))))
 
     if "second" in rows:
         if not has_option("--no-cache"):
