@@ -302,11 +302,7 @@ class FFmpegPipe:
 
     def _finish(self) -> ShotError | None:
         """Let ffmpeg finish what it was sent; its error (exit status and the end of its log) if it failed."""
-        self._drain()
-        try:
-            self._proc.stdin.close()
-        except OSError:
-            pass
+        self.finish()
         failed = self._proc.wait() != 0 or self._failed
         error = self._error() if failed else None
         self._log.close()
@@ -429,7 +425,7 @@ class PreviewGif:
 
     def finish(self) -> None:
         """Start the ffmpeg run that makes the GIF from the frames kept (without waiting); ``close`` waits."""
-        if self._proc is not None or self._finished:
+        if self._finished:
             return
         self._finished = True
         self._drain()
