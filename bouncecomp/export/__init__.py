@@ -397,8 +397,7 @@ class PreviewGif:
         self._thread = ThreadPoolExecutor(1, thread_name_prefix="bouncecomp-gif")  # one: the frames stay in order
         self._pending: deque = deque()
         self._finished = False
-        self._proc: subprocess.Popen | None = None
-        self._log = None
+        self._pipe: FFmpegPipe | None = None
 
     def send(self, index: int, rgb: np.ndarray) -> None:
         """Offer frame ``index`` (H, W, 3) uint8; only every ``step``-th is kept."""
@@ -436,38 +435,30 @@ class PreviewGif:
         # bytes as making the palette in a run of its own first, one start and one read less).
         # diff_mode=rectangle re-encodes only the changed box of each frame: the plate
         # is static, so the file stays small and the background does not shimmer.
-        self._log = tempfile.TemporaryFile()
-        self._proc = subprocess.Popen(
-            [ffmpeg_exe(), "-hide_banner", "-nostdin", "-loglevel", "error", "-y", *src, "-lavfi",
-             "[0:v]split[a][b];[a]palettegen=stats_mode=full[p];[b][p]paletteuse=dither=sierra2_4a:diff_mode=rectangle",
-             "-loop", "0", str(self.path)],
-            stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=self._log)
+        self._pipe = FFmpegPipe(self.path, [*src, "-lavfi", "[0:v]split[a][b];[a]palettegen=stats_mode=full[p];"
+                                            "[b][p]paletteuse=dither=sierra2_4a:diff_mode=rectangle", "-loop", "0"])
+        self._pipe.finish()  # it reads the raw file, nothing from its input
+
+    @property
+    def _proc(self) -> subprocess.Popen | None:
+        """The ffmpeg process making the GIF, once ``finish`` has started it."""
+        return self._pipe._proc if self._pipe is not None else None
 
     def close(self) -> None:
         try:
             self.finish()
-            if self._proc is not None and self._proc.wait() != 0:
-                self._log.seek(0)
-                tail = self._log.read().decode(errors="replace").strip().splitlines()[-3:]
-                raise ShotError(f"ffmpeg failed (exit {self._proc.returncode}): {' / '.join(tail) or 'no message'}",
-                                path=self.path)
+            if self._pipe is not None:
+                self._pipe.close()  # the ShotError of a failed ffmpeg
         finally:
-            self._end()
+            self._raw_path.unlink(missing_ok=True)
 
     def abort(self) -> None:
         try:
             self._drain()
         except Exception:  # noqa: BLE001 - aborting already: the first failure is the one raised
             pass
-        if self._proc is not None and self._proc.poll() is None:
-            self._proc.kill()
-        self._end()
-
-    def _end(self) -> None:
-        if self._proc is not None:
-            self._proc.wait()
-        if self._log is not None:
-            self._log.close()
+        if self._pipe is not None:
+            self._pipe.abort()
         self._raw_path.unlink(missing_ok=True)
 
 

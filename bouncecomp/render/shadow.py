@@ -230,13 +230,10 @@ class Receivers:
 
     def _tile(self, ty: int, tx: int) -> tuple[np.ndarray, ...]:
         with self._lock:
-            return self._tile_locked(ty, tx)
-
-    def _tile_locked(self, ty: int, tx: int) -> tuple[np.ndarray, ...]:
-        t = self._tiles.get((ty, tx))
-        if t is not None:
-            self._tiles.move_to_end((ty, tx))
-        else:
+            t = self._tiles.get((ty, tx))
+            if t is not None:
+                self._tiles.move_to_end((ty, tx))
+                return t
             T, W, H = self.TILE, self.K.width, self.K.height
             r0, c0 = ty * T, tx * T
             r1, c1 = min(H, r0 + T), min(W, c0 + T)
@@ -244,19 +241,19 @@ class Receivers:
             z = np.asarray(self._depth_of(Window(hc0, hr0, hc1 - hc0, hr1 - hr0)), np.float32)
             _, N, valid = _receivers(z, self.u[hc0:hc1], self.v[hr0:hr1])
             inner = (slice(r0 - hr0, r1 - hr0), slice(c0 - hc0, c1 - hc0))
-            t = (z[inner].copy(), N[inner].copy(), valid[inner].copy())
-            self._tiles[(ty, tx)] = t
+            t = self._tiles[(ty, tx)] = (z[inner].copy(), N[inner].copy(), valid[inner].copy())
             while len(self._tiles) > self.KEPT:
                 self._tiles.popitem(last=False)
-        return t
+            return t
 
     def window(self, win: Window) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """:func:`receivers` of the image's depth in ``win``: points, normals (h, w, 3) and valid (h, w)."""
         x0, y0, w, h = win.x0, win.y0, win.w, win.h
-        u, v = _ray_slopes(self.K.cropped(x0, y0, w, h), w, h)
+        Kw = self.K.cropped(x0, y0, w, h)
+        u, v = _ray_slopes(Kw, w, h)
         if (w < 3 or h < 3 or not np.array_equal(u, self.u[x0:x0 + w])
                 or not np.array_equal(v, self.v[y0:y0 + h])):
-            return receivers(self._depth_of(win), self.K.cropped(x0, y0, w, h))
+            return receivers(self._depth_of(win), Kw)
         z = np.empty((h, w), np.float32)
         N = np.empty((h, w, 3), np.float32)
         valid = np.empty((h, w), bool)
