@@ -40,6 +40,10 @@ AGREE_DEG = 8.0
 # is trusted fully, a network's estimate hardly (it is what tilts floors).
 MEASURED_FLOOR_CONFIDENCE = 1.0
 ESTIMATED_FLOOR_CONFIDENCE = 0.3
+# A pixel counts as floor only where the surface it sees rises less steeply than this (``_faces_up``).
+FLOOR_MAX_SLOPE_DEG = 45.0
+# ...gauged over this fraction of the image's height (3 rows at 480, 4-5 at 720).
+FLOOR_SLOPE_GAUGE = 160
 # The depth remap z' = A z^b that makes an estimated floor upright keeps b in this range.
 REMAP_EXPONENT = (0.5, 2.5)
 
@@ -331,7 +335,8 @@ def upright_floor(z: np.ndarray, valid: np.ndarray, K: Intrinsics, upright: Upri
        range squeezed or stretched with distance). ``scale`` then sets A: "network" keeps the
        network's own scale (the floor pixels keep their geometric-mean depth); "camera-height" puts
        the camera ``camera_height`` above the floor; "blend" takes the geometric mean of those two
-       heights. Pixels on the floor plane get its exact depth (ray-plane intersection), things that
+       heights. Pixels on the floor plane (at its height and facing up, ``_faces_up``) get its exact
+       depth (ray-plane intersection), things that
        stand on it move with the floor at their feet, and the rest take the remap
        (``_stand_on_floor``).
     """
@@ -402,12 +407,63 @@ def upright_floor(z: np.ndarray, valid: np.ndarray, K: Intrinsics, upright: Upri
     zc = np.clip(z, np.float32(lo), np.float32(hi))
     z1 = np.float32(h * math.exp(c)) * np.power(zc, np.float32(b)) * (z / zc)
     floor_px = below & (np.abs(z1 * ray_down - h) < np.maximum(0.02, 0.015 * z1))
+    floor_px &= _faces_up(z1, below, u, v, down, max(1, round(K.height / FLOOR_SLOPE_GAUGE)))
     z_plane = np.where(below, np.float32(h) / np.maximum(ray_down, np.float32(1e-6)), np.float32(np.inf))
     z1, standing = _stand_on_floor(z, z1, floor_px, z_plane)
     notes.append(f"depth made consistent with the upright floor {h:.2f} m below the camera: "
                  f"{floor_px.mean():.0%} of the pixels set on it, {standing:.0%} moved with the floor at their "
                  f"feet, the rest remapped z' = {h * math.exp(c):.3f} z^{b:.2f}")
     return Plane(n, h, found.inlier_fraction), z1.astype(np.float32), upright.source, notes
+
+
+def _faces_up(z: np.ndarray, ok: np.ndarray, u: np.ndarray, v: np.ndarray, down: np.ndarray,
+              reach: int = 1) -> np.ndarray:
+    """(H, W) bool: where the surface seen in ``z`` is level to both sides along its image column, rising
+    less steeply than FLOOR_MAX_SLOPE_DEG to the pixel ``reach`` rows above and to the one ``reach`` below
+    (a longer gauge than one row reads an estimate's ripples less).
+
+    Every line on a level floor is level, so the floor passes whatever the camera; a wall or the front
+    of a box does not, even in its lowest centimetres, which are as near the floor's height as the
+    floor's own noise and would otherwise be taken for floor (and the thing above them moved by the
+    floor's depth behind them). The floor's row at the foot of a wall, level on one side only, does
+    not pass either: it moves with the wall, on whose foot it is. A missing neighbour gauges no slope.
+    ``u``, ``v``: the rays' x/z (W,) and y/z (H,); ``down``: unit gravity in camera space.
+    """
+    H, W = z.shape
+    out = np.ones((H, W), bool)
+    k = reach
+    if H <= k:
+        return out
+    rows = np.flatnonzero(ok.any(axis=1))
+    if len(rows) == 0:
+        return out
+    # Only the rows that hold pixels in question, and their gauges.
+    r0, r1 = max(0, rows[0] - k), min(H, rows[-1] + k + 1)
+    if r1 - r0 <= k:
+        return out
+    z = z[r0:r1].astype(np.float32, copy=False)
+    u, v, d = (np.asarray(a, np.float32) for a in (u, v[r0:r1], down))
+    za, zb = z[:-k], z[k:]  # each pixel and the one ``reach`` rows below it
+    # Their difference t = Pb - Pa of the points P = z (u, v, 1); steep where its part along down
+    # exceeds sin(FLOOR_MAX_SLOPE_DEG) of its length.
+    tz = zb - za
+    tx = u[None, :] * tz
+    ty = v[k:, None] * zb
+    ty -= v[:-k, None] * za
+    along = d[0] * tx
+    along += d[1] * ty
+    along += d[2] * tz
+    tx *= tx
+    ty *= ty
+    tz *= tz
+    tx += ty
+    tx += tz  # |t|^2
+    along *= along
+    steep = along > np.float32(math.sin(math.radians(FLOOR_MAX_SLOPE_DEG)) ** 2) * tx
+    steep &= ok[r0:r1 - k] & ok[r0 + k:r1]
+    out[r0:r1 - k] &= ~steep
+    out[r0 + k:r1] &= ~steep
+    return out
 
 
 def upright_scale(k: float, scale: str) -> float:

@@ -127,6 +127,59 @@ def test_the_upright_scene_of_a_scaled_depth_is_the_upright_scene_scaled(rule):
         upright_scale(1.2, "median")
 
 
+@pytest.mark.parametrize("seed", [41, 42, 5012])
+def test_an_estimate_that_is_already_right_keeps_its_walls_and_boxes(seed):
+    """The true depth of a box room, handled as an estimate and held to the true gravity: the floor it
+    finds is the true one, so making the depth consistent with it must change nothing. Before the
+    floor's pixels had to face up, the lowest centimetres of every wall and box were within the
+    floor's tolerance, were set on the plane behind them, and moved what stands above them back by
+    the floor's depth there: 2 to 9% of their depth on nine pixels in ten."""
+    from bouncecomp.geometry import upright_floor
+
+    v = render_box_room(seed)
+    ok = v.depth > 0
+    floor, z, source, _ = upright_floor(v.depth, ok, v.intrinsics, Upright(v.down, 1.0, "user"), measured=False)
+    assert source == "user" and abs(floor.offset - v.camera_height) < 1e-3
+    err = np.abs(z[ok] / v.depth[ok] - 1)
+    assert np.percentile(err, 99) < 1e-3 and err.max() < 0.03
+    standing = ok & ~v.floor_mask
+    assert np.percentile(np.abs(z[standing] / v.depth[standing] - 1), 99) < 1e-3
+
+
+def test_only_what_faces_up_counts_as_floor_even_a_wall_s_lowest_centimetres():
+    """``geometry._faces_up`` on a camera 1.4 m up, pitched 20 degrees down, facing a wall 3 m away across
+    a level floor: the floor passes up to a gauge of the crease, the wall nowhere, not even the rows
+    that are within the floor's height tolerance."""
+    from bouncecomp.camera import Intrinsics
+    from bouncecomp.geometry import _faces_up
+
+    K = Intrinsics.from_fov(320, 240, 60.0)
+    down = down_from_angles(20.0, 0.0)
+    forward = np.cross([1.0, 0.0, 0.0], down)  # level, away from the camera
+    u = (np.arange(K.width) - K.cx) / K.fx
+    v = (np.arange(K.height) - K.cy) / K.fy
+    rays = np.stack(np.broadcast_arrays(u[None, :], v[:, None], 1.0), -1)
+    with np.errstate(divide="ignore"):
+        t_floor = np.where(rays @ down > 1e-9, 1.4 / (rays @ down), np.inf)
+        t_wall = np.where(rays @ forward > 1e-9, 3.0 / (rays @ forward), np.inf)
+    z = np.minimum(t_floor, t_wall)
+    assert np.isfinite(z).all()
+    height = 1.4 - z * (rays @ down)  # above the floor
+    wall, floor = t_wall < t_floor, t_floor <= t_wall
+    for reach in (1, 3):
+        up = _faces_up(z, np.ones(z.shape, bool), u, v, down, reach)
+        crease = np.argmax(floor, axis=0)  # per column, the first floor row
+        rows = np.arange(K.height)[:, None]
+        assert up[floor & (rows >= crease + reach)].all()
+        assert not up[wall].any()
+        # the rows the height test alone (within 1.5% of the depth) takes for floor
+        assert (wall & (height < 0.015 * z)).sum() >= 3 * K.width
+    # A missing neighbour gauges no slope: a hole leaves the pixels beside it as they were.
+    ok = np.ones(z.shape, bool)
+    ok[100] = False
+    assert _faces_up(z, ok, u, v, down)[[99, 101]][floor[[99, 101]]].all()
+
+
 def test_a_measured_depth_keeps_its_own_floor_and_its_depth():
     v = render_box_room(32, pitch=15.0, roll=-4.0)
     c = calibrate(v.rgb, v.intrinsics.fx)
