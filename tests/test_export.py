@@ -496,6 +496,38 @@ def test_the_files_are_the_same_bytes_whatever_the_writer_threads(base_shot, tmp
     assert trees[2] == trees[1] and trees[4] == trees[1]
 
 
+@pytest.mark.parametrize("bits", [8, 16])
+def test_the_rows_each_pass_is_said_to_be_drawn_in_hold_every_pixel_it_changed(base_shot, tmp_path, monkeypatch,
+                                                                               bits):
+    """``_write_frames`` tells each PNG sequence the rows a frame was drawn in, and the encoder takes the
+    bands outside them from the background uncompared: a frame that differs from its background outside
+    those rows would lose pixels. Every frame of every pass is checked, with the ball and shadow moving
+    through the frame; the files are the bytes of comparing every band."""
+    from bouncecomp.export.png import PngSequence
+
+    encode, calls = PngSequence.encode, []
+
+    def checked(self, image, changed=None):
+        assert changed is not None
+        rows = np.flatnonzero(np.any((np.asarray(image) != self._background_image).reshape(len(image), -1), axis=1))
+        assert len(rows) == 0 or changed[0] <= rows[0] and rows[-1] < changed[1]
+        calls.append(changed)
+        return encode(self, image, None)
+
+    monkeypatch.setattr(PngSequence, "encode", checked)
+    init = PngSequence.__init__
+
+    def keep(self, background):
+        init(self, background)
+        self._background_image = np.asarray(background)
+
+    monkeypatch.setattr(PngSequence, "__init__", keep)
+    checked_tree = _tree(write_shot(_with(base_shot, bit_depth=bits), tmp_path / "checked"))
+    assert len(calls) == 3 * N and any(c[1] > c[0] for c in calls)
+    monkeypatch.setattr(PngSequence, "encode", encode)
+    assert _tree(write_shot(_with(base_shot, bit_depth=bits), tmp_path / "hinted")) == checked_tree
+
+
 def test_rendering_while_writing_gives_the_files_of_rendering_first(tmp_path):
     from bouncecomp.pipeline import render_frames, render_shot
 

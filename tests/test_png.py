@@ -122,6 +122,21 @@ def test_the_bytes_depend_on_the_frame_and_background_alone():
     assert out == first
 
 
+def test_the_rows_a_frame_was_drawn_in_give_the_same_bytes_as_comparing_every_band():
+    """``changed``: the bands wholly outside the rows a frame was drawn in are the background's, uncompared;
+    the file is the same bytes as when every band is compared, wherever the rows start and end."""
+    rng = np.random.default_rng(6)
+    background = _image(rng, 5 * BAND + 7, 40, 3, np.uint8)
+    seq = PngSequence(background)
+    for first, end in ((0, 3), (BAND - 1, BAND + 1), (BAND, 2 * BAND), (2 * BAND + 5, 5 * BAND + 7), (17, 60)):
+        frame = background.copy()
+        frame[first:end, 5:30] = _image(rng, end - first, 25, 3, np.uint8)
+        assert seq.encode(frame, (first, end)) == seq.encode(frame)
+        assert np.array_equal(_decoded(seq.encode(frame, (first, end))), frame)
+    # No rows drawn: the background's own file.
+    assert seq.encode(background.copy(), (0, 0)) == seq.encode(background)
+
+
 def test_a_frame_of_another_shape_or_type_is_refused():
     seq = PngSequence(np.zeros((8, 8, 3), np.uint8))
     with pytest.raises(ValueError, match="not the sequence"):

@@ -587,6 +587,12 @@ def _sequence(pass_name: str, pattern: str, first: int, count: int, **info) -> d
             "frame_count": count, **info}
 
 
+def _rows_of(window, width: int, height: int) -> tuple[int, int]:
+    """The rows (first, end) of a crop's window inside a ``width`` x ``height`` frame; (0, 0) when none."""
+    w = window.clip(width, height)
+    return (0, 0) if w.empty else (w.y0, w.y0 + w.h)
+
+
 def _write_frames(shot, tmp: Path, stem: str, frames: Iterable[int], n: int) -> tuple[list[dict], list]:
     """Stream the ``n`` frames to every per-frame output as ``frames`` yields their indices (a frame's
     layers are then in ``shot.ball`` and ``shot.shadow``); return the outputs' "outputs" entries and the
@@ -653,10 +659,15 @@ def _write_frames(shot, tmp: Path, stem: str, frames: Iterable[int], n: int) -> 
         for i in frames:
             number = start + i
             ball, shadow = shot.ball[i], (shot.shadow[i] if i < len(shot.shadow) else None)
+            # The rows each pass was drawn in: outside them a frame is its sequence's background.
+            ball_rows = _rows_of(ball.window, W, H)
+            shadow_rows = (0, 0) if shadow is None else _rows_of(shadow.window, W, H)
             if ex.frames or video or gif:
                 comp = shot.comp_frame(i)  # composited once, for the sequence, the video and the GIF
                 if ex.frames:
-                    files.submit(comp_png.write, tmp / "comp" / frame_name(stem, "", number), comp)
+                    drawn = ball.window if shadow is None else ball.window.union(shadow.window)
+                    files.submit(comp_png.write, tmp / "comp" / frame_name(stem, "", number), comp,
+                                 _rows_of(drawn, W, H))
                 if video:
                     video.send(comp)
                 if gif:
@@ -668,8 +679,9 @@ def _write_frames(shot, tmp: Path, stem: str, frames: Iterable[int], n: int) -> 
                 png = ball_srgb(ball, W, H, bits) if ex.frames else None
                 mat = shadow_matte(shadow, W, H, bits) if ex.frames else None
                 if ex.frames:
-                    files.submit(ball_png.write, tmp / "ball" / frame_name(stem, "_ball", number), png)
-                    files.submit(shadow_png.write, tmp / "shadow" / frame_name(stem, "_shadow", number), mat)
+                    files.submit(ball_png.write, tmp / "ball" / frame_name(stem, "_ball", number), png, ball_rows)
+                    files.submit(shadow_png.write, tmp / "shadow" / frame_name(stem, "_shadow", number), mat,
+                                 shadow_rows)
                 if ball_mov:
                     share = ex.frames and bits == 16
                     ball_mov.send(png if share else ball_srgb(ball, W, H, 16))

@@ -120,23 +120,33 @@ class PngSequence:
                                for y in range(0, len(self._rows), BAND)]
             return self._bands
 
-    def encode(self, image: np.ndarray) -> bytes:
-        """The PNG bytes of ``image``, a frame of this pass."""
+    def encode(self, image: np.ndarray, changed: tuple[int, int] | None = None) -> bytes:
+        """The PNG bytes of ``image``, a frame of this pass.
+
+        changed: the rows (first, end) outside which ``image`` is known to equal the background (the
+        window a frame's ball and shadow were drawn in); the bands wholly outside them are the
+        background's without being compared. None: every band is compared.
+        """
         image = np.asarray(image)
         if image.shape != self._shape or image.dtype != self._dtype:
             raise ValueError(f"frame {image.shape} {image.dtype} is not the sequence's {self._shape} {self._dtype}")
         rows, bpp = _rows(image)
+        first, end = (0, len(rows)) if changed is None else changed
         same = self._background_bands()
         bands = []
         for k, y in enumerate(range(0, len(rows), BAND)):
             band = rows[y:y + BAND]
             # Band by band, so the comparison holds a band's worth of memory, not a frame's.
-            bands.append(same[k] if np.array_equal(band, self._rows[y:y + BAND]) else _band(band, bpp, FRAME_LEVEL))
+            if y + BAND <= first or y >= end or np.array_equal(band, self._rows[y:y + BAND]):
+                bands.append(same[k])
+            else:
+                bands.append(_band(band, bpp, FRAME_LEVEL))
         return _png(image, bands)
 
-    def write(self, path: Path, image: np.ndarray) -> None:
-        """Write ``image`` as ``path``; a file that cannot be written is a ShotError naming it."""
-        data = self.encode(image)
+    def write(self, path: Path, image: np.ndarray, changed: tuple[int, int] | None = None) -> None:
+        """Write ``image`` as ``path`` (``changed`` as for ``encode``); a file that cannot be written is a
+        ShotError naming it."""
+        data = self.encode(image, changed)
         try:
             Path(path).write_bytes(data)
         except OSError as exc:
