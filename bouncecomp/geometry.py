@@ -420,13 +420,15 @@ def _faces_up(z: np.ndarray, ok: np.ndarray, u: np.ndarray, v: np.ndarray, down:
               reach: int = 1) -> np.ndarray:
     """(H, W) bool: where the surface seen in ``z`` is level to both sides along its image column, rising
     less steeply than FLOOR_MAX_SLOPE_DEG to the pixel ``reach`` rows above and to the one ``reach`` below
-    (a longer gauge than one row reads an estimate's ripples less).
+    (a gauge of a few rows rather than one, chosen so that an estimate's pixel-scale ripples weigh
+    less; not tuned on any benchmark).
 
     Every line on a level floor is level, so the floor passes whatever the camera; a wall or the front
     of a box does not, even in its lowest centimetres, which are as near the floor's height as the
     floor's own noise and would otherwise be taken for floor (and the thing above them moved by the
     floor's depth behind them). The floor's row at the foot of a wall, level on one side only, does
-    not pass either: it moves with the wall, on whose foot it is. A missing neighbour gauges no slope.
+    not pass either: it moves with the wall, on whose foot it is. ``ok``: the pixels whose depth counts;
+    a pair with a pixel outside it gauges no slope, and rows with none of them are not gauged (True).
     ``u``, ``v``: the rays' x/z (W,) and y/z (H,); ``down``: unit gravity in camera space.
     """
     H, W = z.shape
