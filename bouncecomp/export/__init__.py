@@ -693,8 +693,7 @@ def _write_frames(shot, tmp: Path, stem: str, frames: Iterable[int], n: int) -> 
         for p in pipes:
             p.finish()  # each encoder finishes its file in its own process; write_shot waits (close_all)
     except BaseException:
-        for p in pipes:
-            p.abort()
+        abort_all(pipes)
         raise
     finally:
         files.close()
@@ -704,6 +703,12 @@ def _write_frames(shot, tmp: Path, stem: str, frames: Iterable[int], n: int) -> 
     return outputs, pipes
 
 
+def abort_all(pipes: list) -> None:
+    """Kill every encoder in ``pipes`` (a shot that failed or was stopped leaves no file behind)."""
+    for p in pipes:
+        p.abort()
+
+
 def close_all(pipes: list) -> None:
     """Wait for each encoder to finish its file, in order; raise the first failure, killing the rest."""
     try:
@@ -711,8 +716,7 @@ def close_all(pipes: list) -> None:
             pipes[0].close()  # raises if ffmpeg failed
             pipes.pop(0)
     except BaseException:
-        for p in pipes:
-            p.abort()
+        abort_all(pipes)
         raise
 
 
@@ -809,8 +813,7 @@ def write_shot(shot, out_root: str | Path, *, name: str | None = None,
                 outputs.append({"pass": "strobe", "path": f"{stem}_strobe.png", "format": "png",
                                 "colour": "sRGB", "frames": [start + i for i in shown]})
         except BaseException:
-            for p in finishing:
-                p.abort()
+            abort_all(finishing)
             raise
         close_all(finishing)
         if not preview:
