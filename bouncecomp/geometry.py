@@ -416,6 +416,10 @@ def upright_floor(z: np.ndarray, valid: np.ndarray, K: Intrinsics, upright: Upri
     return Plane(n, h, found.inlier_fraction), z1.astype(np.float32), upright.source, notes
 
 
+_BLOCK_ROWS = 64
+"""Rows ``_faces_up`` gauges at a time (its temporaries are a few such blocks, at any image size)."""
+
+
 def _faces_up(z: np.ndarray, ok: np.ndarray, u: np.ndarray, v: np.ndarray, down: np.ndarray,
               reach: int = 1) -> np.ndarray:
     """(H, W) bool: where the surface seen in ``z`` is level to both sides along its image column, rising
@@ -443,28 +447,32 @@ def _faces_up(z: np.ndarray, ok: np.ndarray, u: np.ndarray, v: np.ndarray, down:
     r0, r1 = max(0, rows[0] - k), min(H, rows[-1] + k + 1)
     if r1 - r0 <= k:
         return out
-    z = z[r0:r1].astype(np.float32, copy=False)
-    u, v, d = (np.asarray(a, np.float32) for a in (u, v[r0:r1], down))
-    za, zb = z[:-k], z[k:]  # each pixel and the one ``reach`` rows below it
-    # Their difference t = Pb - Pa of the points P = z (u, v, 1); steep where its part along down
-    # exceeds sin(FLOOR_MAX_SLOPE_DEG) of its length.
-    tz = zb - za
-    tx = u[None, :] * tz
-    ty = v[k:, None] * zb
-    ty -= v[:-k, None] * za
-    along = d[0] * tx
-    along += d[1] * ty
-    along += d[2] * tz
-    tx *= tx
-    ty *= ty
-    tz *= tz
-    tx += ty
-    tx += tz  # |t|^2
-    along *= along
-    steep = along > np.float32(math.sin(math.radians(FLOOR_MAX_SLOPE_DEG)) ** 2) * tx
-    steep &= ok[r0:r1 - k] & ok[r0 + k:r1]
-    out[r0:r1 - k] &= ~steep
-    out[r0 + k:r1] &= ~steep
+    u, v, d = (np.asarray(a, np.float32) for a in (u, v, down))
+    sin2 = np.float32(math.sin(math.radians(FLOOR_MAX_SLOPE_DEG)) ** 2)
+    # Pairs (a, a + k) for a in [r0, r1 - k), in blocks of rows: the temporaries stay small at any size.
+    for a0 in range(r0, r1 - k, _BLOCK_ROWS):
+        a1 = min(a0 + _BLOCK_ROWS, r1 - k)
+        za = z[a0:a1].astype(np.float32, copy=False)  # each pixel and the one ``reach`` rows below it
+        zb = z[a0 + k:a1 + k].astype(np.float32, copy=False)
+        # Their difference t = Pb - Pa of the points P = z (u, v, 1); steep where its part along down
+        # exceeds sin(FLOOR_MAX_SLOPE_DEG) of its length.
+        tz = zb - za
+        tx = u[None, :] * tz
+        ty = v[a0 + k:a1 + k, None] * zb
+        ty -= v[a0:a1, None] * za
+        along = d[0] * tx
+        along += d[1] * ty
+        along += d[2] * tz
+        tx *= tx
+        ty *= ty
+        tz *= tz
+        tx += ty
+        tx += tz  # |t|^2
+        along *= along
+        steep = along > sin2 * tx
+        steep &= ok[a0:a1] & ok[a0 + k:a1 + k]
+        out[a0:a1] &= ~steep
+        out[a0 + k:a1 + k] &= ~steep
     return out
 
 
