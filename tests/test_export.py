@@ -22,6 +22,7 @@ from bouncecomp import ShotConfig, compose, write_shot
 from bouncecomp.config import DepthSettings, ExportSettings, PhysicsSettings, Throw, load_ball
 from bouncecomp.errors import ShotError
 from bouncecomp.render import BallCrop, ShadowCrop, decode_srgb8, linear_to_srgb
+from bouncecomp.render.composite import Window
 from bouncecomp.render.strobe import strobe_image, strobe_indices, warm_to_cool
 
 from conftest import room_photo
@@ -497,35 +498,44 @@ def test_the_files_are_the_same_bytes_whatever_the_writer_threads(base_shot, tmp
 
 
 @pytest.mark.parametrize("bits", [8, 16])
-def test_the_rows_each_pass_is_said_to_be_drawn_in_hold_every_pixel_it_changed(base_shot, tmp_path, monkeypatch,
-                                                                               bits):
-    """``_write_frames`` tells each PNG sequence the rows a frame was drawn in, and the encoder takes the
-    bands outside them from the background uncompared: a frame that differs from its background outside
-    those rows would lose pixels. Every frame of every pass is checked, with the ball and shadow moving
-    through the frame; the files are the bytes of comparing every band."""
+def test_each_pass_s_png_is_the_bytes_of_its_full_frame(base_shot, tmp_path, monkeypatch, bits):
+    """The composite's PNG is told the rows its frame was drawn in, and the bands outside them are taken
+    from the plate uncompared; the ball's and shadow's PNGs are made from their crops alone
+    (``PngSequence.encode_over``). Every frame of every pass is checked against the full frame
+    encoded band by band: no pixel differs outside the rows given, and each crop's file is the full
+    frame's bytes."""
     from bouncecomp.export.png import PngSequence
 
-    encode, calls = PngSequence.encode, []
-
-    def checked(self, image, changed=None):
-        assert changed is not None
-        rows = np.flatnonzero(np.any((np.asarray(image) != self._background_image).reshape(len(image), -1), axis=1))
-        assert len(rows) == 0 or changed[0] <= rows[0] and rows[-1] < changed[1]
-        calls.append(changed)
-        return encode(self, image, None)
-
-    monkeypatch.setattr(PngSequence, "encode", checked)
+    encode, over, calls = PngSequence.encode, PngSequence.encode_over, []
     init = PngSequence.__init__
 
     def keep(self, background):
         init(self, background)
         self._background_image = np.asarray(background)
 
+    def checked(self, image, changed=None):
+        assert changed is not None
+        rows = np.flatnonzero(np.any((np.asarray(image) != self._background_image).reshape(len(image), -1), axis=1))
+        assert len(rows) == 0 or changed[0] <= rows[0] and rows[-1] < changed[1]
+        calls.append("comp")
+        return encode(self, image, None)
+
+    def checked_over(self, patch, x0, y0):
+        frame = self._background_image.copy()
+        Window.of(patch, x0, y0).paste(frame, patch)
+        data = over(self, patch, x0, y0)
+        assert data == encode(self, frame, None)
+        calls.append("over")
+        return data
+
     monkeypatch.setattr(PngSequence, "__init__", keep)
+    monkeypatch.setattr(PngSequence, "encode", checked)
+    monkeypatch.setattr(PngSequence, "encode_over", checked_over)
     checked_tree = _tree(write_shot(_with(base_shot, bit_depth=bits), tmp_path / "checked"))
-    assert len(calls) == 3 * N and any(c[1] > c[0] for c in calls)
+    assert calls.count("comp") == N and calls.count("over") == 2 * N
     monkeypatch.setattr(PngSequence, "encode", encode)
-    assert _tree(write_shot(_with(base_shot, bit_depth=bits), tmp_path / "hinted")) == checked_tree
+    monkeypatch.setattr(PngSequence, "encode_over", over)
+    assert _tree(write_shot(_with(base_shot, bit_depth=bits), tmp_path / "plain")) == checked_tree
 
 
 def test_rendering_while_writing_gives_the_files_of_rendering_first(tmp_path):

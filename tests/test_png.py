@@ -137,6 +137,27 @@ def test_the_rows_a_frame_was_drawn_in_give_the_same_bytes_as_comparing_every_ba
     assert seq.encode(background.copy(), (0, 0)) == seq.encode(background)
 
 
+@pytest.mark.parametrize("channels,dtype", [(None, np.uint8), (4, np.uint8), (None, np.uint16), (4, np.uint16)])
+def test_a_patch_over_the_background_is_the_bytes_of_the_frame_it_makes(channels, dtype):
+    """``encode_over``: the background with a patch over it, anywhere (across band edges, over the frame's
+    edges, wholly outside, empty), gives the bytes ``encode`` gives for that frame."""
+    rng = np.random.default_rng(7)
+    background = _image(rng, 4 * BAND + 5, 50, channels, dtype)
+    seq = PngSequence(background)
+    for h, w, x0, y0 in ((7, 9, 3, BAND - 2), (BAND, 50, 0, BAND), (30, 20, -6, -4), (12, 15, 44, 4 * BAND),
+                         (5, 5, 60, 10), (5, 5, 10, -9), (0, 0, 0, 0), (4 * BAND + 5, 50, 0, 0)):
+        patch = _image(rng, h, w, channels, dtype) if h and w else np.zeros((0, 0, channels)[:background.ndim], dtype)
+        frame = background.copy()
+        ya, yb, xa, xb = max(0, y0), min(frame.shape[0], y0 + h), max(0, x0), min(frame.shape[1], x0 + w)
+        if ya < yb and xa < xb:
+            frame[ya:yb, xa:xb] = patch[ya - y0:yb - y0, xa - x0:xb - x0]
+        assert seq.encode_over(patch, x0, y0) == seq.encode(frame)
+    # A patch equal to the background where it lies costs no new band.
+    assert seq.encode_over(background[BAND:2 * BAND + 3, 10:30], 10, BAND) == seq.encode(background)
+    with pytest.raises(ValueError):
+        seq.encode_over(np.zeros((3, 3, 3), dtype), 0, 0)
+
+
 def test_a_frame_of_another_shape_or_type_is_refused():
     seq = PngSequence(np.zeros((8, 8, 3), np.uint8))
     with pytest.raises(ValueError, match="not the sequence"):

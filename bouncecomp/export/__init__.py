@@ -116,16 +116,21 @@ def ball_srgb(crop, width: int, height: int, bits: int = 8) -> np.ndarray:
     renderer works in linear light; an 8- or 16-bit PNG or video is read as sRGB.
     Where alpha is 0 every channel is 0: no stray colour for an editor to find.
     """
-    from ..render import linear_to_srgb
-
     if bits not in (8, 16):
         raise ValueError(f"bit depth must be 8 or 16, got {bits}")
     out = np.zeros((height, width, 4), np.uint8 if bits == 8 else np.uint16)
+    crop.window.paste(out, ball_srgb_crop(crop, bits))
+    return out
+
+
+def ball_srgb_crop(crop, bits: int = 8) -> np.ndarray:
+    """``ball_srgb`` over the crop's own window only: (h, w, 4) uint8 or uint16 at ``crop.window``."""
+    from ..render import linear_to_srgb
+
     rgba = crop.rgba
     enc = np.concatenate([linear_to_srgb(rgba[..., :3]), np.clip(rgba[..., 3:], 0.0, 1.0)], axis=-1)
     enc[rgba[..., 3] <= 0] = 0
-    crop.window.paste(out, _quantize(enc, bits))
-    return out
+    return _quantize(enc, bits)
 
 
 def shadow_matte(crop, width: int, height: int, bits: int | None = 8) -> np.ndarray:
@@ -135,8 +140,6 @@ def shadow_matte(crop, width: int, height: int, bits: int | None = 8) -> np.ndar
     no shadow. bits=8 or 16: uint8/uint16 codes of the sRGB-encoded matte (see
     the module docstring for why it is encoded); bits=None: float32 linear m.
     """
-    from ..render import linear_to_srgb
-
     linear = bits is None
     if not linear and bits not in (8, 16):
         raise ValueError(f"bit depth must be 8 or 16, got {bits}")
@@ -144,9 +147,16 @@ def shadow_matte(crop, width: int, height: int, bits: int | None = 8) -> np.ndar
         np.full((height, width), 255 if bits == 8 else 65535, np.uint8 if bits == 8 else np.uint16)
     if crop is None:
         return out
-    m = np.clip(crop.matte, 0.0, 1.0).astype(np.float32)
-    crop.window.paste(out, m if linear else _quantize(linear_to_srgb(m), bits))
+    crop.window.paste(out, shadow_matte_crop(crop, bits))
     return out
+
+
+def shadow_matte_crop(crop, bits: int | None = 8) -> np.ndarray:
+    """``shadow_matte`` over the crop's own window only: (h, w) at ``crop.window``."""
+    from ..render import linear_to_srgb
+
+    m = np.clip(crop.matte, 0.0, 1.0).astype(np.float32)
+    return m if bits is None else _quantize(linear_to_srgb(m), bits)
 
 
 def exr_channels(ball, shadow, width: int, height: int) -> dict[str, np.ndarray]:
@@ -659,12 +669,10 @@ def _write_frames(shot, tmp: Path, stem: str, frames: Iterable[int], n: int) -> 
         for i in frames:
             number = start + i
             ball, shadow = shot.ball[i], (shot.shadow[i] if i < len(shot.shadow) else None)
-            # The rows each pass was drawn in: outside them a frame is its sequence's background.
-            ball_rows = _rows_of(ball.window, W, H)
-            shadow_rows = (0, 0) if shadow is None else _rows_of(shadow.window, W, H)
             if ex.frames or video or gif:
                 comp = shot.comp_frame(i)  # composited once, for the sequence, the video and the GIF
                 if ex.frames:
+                    # The rows the ball and shadow were drawn in: outside them the frame is the plate.
                     drawn = ball.window if shadow is None else ball.window.union(shadow.window)
                     files.submit(comp_png.write, tmp / "comp" / frame_name(stem, "", number), comp,
                                  _rows_of(drawn, W, H))
@@ -673,19 +681,18 @@ def _write_frames(shot, tmp: Path, stem: str, frames: Iterable[int], n: int) -> 
                 if gif:
                     gif.send(i, comp)
                 del comp
-            if ex.frames or ball_mov:
-                # Each pass is built once a frame and shared: the 16-bit ball feeds both the
-                # 16-bit PNG and the ProRes file.
-                png = ball_srgb(ball, W, H, bits) if ex.frames else None
-                mat = shadow_matte(shadow, W, H, bits) if ex.frames else None
-                if ex.frames:
-                    files.submit(ball_png.write, tmp / "ball" / frame_name(stem, "_ball", number), png, ball_rows)
-                    files.submit(shadow_png.write, tmp / "shadow" / frame_name(stem, "_shadow", number), mat,
-                                 shadow_rows)
-                if ball_mov:
-                    share = ex.frames and bits == 16
-                    ball_mov.send(png if share else ball_srgb(ball, W, H, 16))
-                    shadow_mov.send(mat if share else shadow_matte(shadow, W, H, 16))
+            if ex.frames:
+                # The passes' PNGs from the crops alone: outside its window a frame is its sequence's
+                # background (no ball, no shadow), so the full frame is never made.
+                files.submit(ball_png.write_over, tmp / "ball" / frame_name(stem, "_ball", number),
+                             ball_srgb_crop(ball, bits), ball.x0, ball.y0)
+                shadow_patch = (np.zeros((0, 0), np.uint8 if bits == 8 else np.uint16), 0, 0) if shadow is None \
+                    else (shadow_matte_crop(shadow, bits), shadow.x0, shadow.y0)
+                files.submit(shadow_png.write_over, tmp / "shadow" / frame_name(stem, "_shadow", number),
+                             *shadow_patch)
+            if ball_mov:
+                ball_mov.send(ball_srgb(ball, W, H, 16))
+                shadow_mov.send(shadow_matte(shadow, W, H, 16))
             if ex.exr:
                 files.submit(write_exr, tmp / "exr" / frame_name(stem, "", number, "exr"),
                              exr_channels(ball, shadow, W, H))

@@ -83,19 +83,19 @@ def _adler_combine(first: int, second: int, second_length: int) -> int:
     return (b << 16) | a
 
 
-def _png(image: np.ndarray, bands: list[tuple[bytes, int, int]]) -> bytes:
+def _png(header: bytes, bands: list[tuple[bytes, int, int]]) -> bytes:
     adler, deflated = 1, []
     for data, checksum, length in bands:
         deflated.append(data)
         adler = _adler_combine(adler, checksum, length)
     stream = b"\x78\x9c" + b"".join(deflated) + _FINAL_BLOCK + struct.pack(">I", adler)
-    return _header(image) + _chunk(b"IDAT", stream) + _chunk(b"IEND", b"")
+    return header + _chunk(b"IDAT", stream) + _chunk(b"IEND", b"")
 
 
 def encode_png(image: np.ndarray, level: int = BACKGROUND_LEVEL) -> bytes:
     """(H, W) gray, (H, W, 2) gray + alpha, (H, W, 3) RGB or (H, W, 4) RGBA, uint8 or uint16, as PNG bytes."""
     rows, bpp = _rows(image)
-    return _png(np.asarray(image), [_band(rows[y:y + BAND], bpp, level) for y in range(0, len(rows), BAND)])
+    return _png(_header(np.asarray(image)), [_band(rows[y:y + BAND], bpp, level) for y in range(0, len(rows), BAND)])
 
 
 class PngSequence:
@@ -110,6 +110,7 @@ class PngSequence:
     def __init__(self, background: np.ndarray):
         self._rows, self._bpp = _rows(background)
         self._shape, self._dtype = np.shape(background), np.asarray(background).dtype
+        self._header = _header(np.asarray(background))
         self._bands: list | None = None
         self._lock = threading.Lock()
 
@@ -141,12 +142,47 @@ class PngSequence:
                 bands.append(same[k])
             else:
                 bands.append(_band(band, bpp, FRAME_LEVEL))
-        return _png(image, bands)
+        return _png(self._header, bands)
+
+    def encode_over(self, patch: np.ndarray, x0: int, y0: int) -> bytes:
+        """The PNG bytes of the frame that is the background with ``patch`` (h, w[, channels], the frame's
+        dtype) over it from column ``x0``, row ``y0`` (what falls outside the frame is left out): the bytes
+        ``encode`` gives for that frame, without the frame being made. Only the bands the patch
+        touches are built, each from the background's rows.
+        """
+        patch = np.asarray(patch)
+        if patch.dtype != self._dtype or patch.shape[2:] != tuple(self._shape[2:]) or patch.ndim != len(self._shape):
+            raise ValueError(f"patch {patch.shape} {patch.dtype} is not of the sequence's {self._shape} {self._dtype}")
+        H, W = self._shape[:2]
+        ya, yb = max(0, y0), min(H, y0 + patch.shape[0])
+        xa, xb = max(0, x0), min(W, x0 + patch.shape[1])
+        same = self._background_bands()
+        if ya >= yb or xa >= xb:
+            return _png(self._header, same)
+        inside, bpp = _rows(patch[ya - y0:yb - y0, xa - x0:xb - x0])
+        bands = []
+        for k, y in enumerate(range(0, H, BAND)):
+            if y + BAND <= ya or y >= yb:
+                bands.append(same[k])
+                continue
+            background = self._rows[y:y + BAND]
+            band = background.copy()
+            r0, r1 = max(y, ya), min(y + BAND, yb)
+            band[r0 - y:r1 - y, xa * bpp:xb * bpp] = inside[r0 - ya:r1 - ya]
+            bands.append(same[k] if np.array_equal(band, background) else _band(band, bpp, FRAME_LEVEL))
+        return _png(self._header, bands)
 
     def write(self, path: Path, image: np.ndarray, changed: tuple[int, int] | None = None) -> None:
         """Write ``image`` as ``path`` (``changed`` as for ``encode``); a file that cannot be written is a
         ShotError naming it."""
-        data = self.encode(image, changed)
+        self._write(path, self.encode(image, changed))
+
+    def write_over(self, path: Path, patch: np.ndarray, x0: int, y0: int) -> None:
+        """Write the frame ``encode_over`` describes as ``path``."""
+        self._write(path, self.encode_over(patch, x0, y0))
+
+    @staticmethod
+    def _write(path: Path, data: bytes) -> None:
         try:
             Path(path).write_bytes(data)
         except OSError as exc:
