@@ -133,7 +133,8 @@ def test_an_estimate_that_is_already_right_keeps_its_walls_and_boxes(seed):
     finds is the true one, so making the depth consistent with it must change nothing. Before the
     floor's pixels had to face up, the lowest centimetres of every wall and box were within the
     floor's tolerance, were set on the plane behind them, and moved what stands above them back by
-    the floor's depth there: 2 to 9% of their depth on nine pixels in ten."""
+    the floor's depth there: by 5 to 9% of their depth at the 99th percentile, with 73 to 99% of
+    their pixels moved by over 0.5%."""
     from bouncecomp.geometry import upright_floor
 
     v = render_box_room(seed)
