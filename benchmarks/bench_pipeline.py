@@ -29,8 +29,10 @@ A benchmark, not a test.
 from __future__ import annotations
 
 import argparse
+import atexit
 import json
 import os
+import shutil
 import statistics
 import subprocess
 import sys
@@ -147,6 +149,7 @@ def main() -> None:
     rows = args.only.split(",")
     n = args.repeat
     tmp = Path(tempfile.mkdtemp(prefix="bench_pipeline_"))
+    atexit.register(shutil.rmtree, tmp, ignore_errors=True)  # its shots are hundreds of MB a run
     fresh = iter(tmp / f"cache{k}" for k in range(10_000))  # an empty scene cache per cold run
     print(f"bench_pipeline: {args.photo.name}, tennis, defaults; median of {n} runs; {os.cpu_count()} cores; "
           f"{time.strftime('%Y-%m-%d %H:%M')}")
