@@ -666,16 +666,18 @@ def _write_frames(shot, tmp: Path, stem: str, frames: Iterable[int], n: int) -> 
             gif = PreviewGif(tmp / f"{stem}_preview.gif", W, H, ex.fps)
             pipes.append(gif)
 
+        from ..render import ShadowCrop
+
         for i in frames:
             number = start + i
             ball, shadow = shot.ball[i], (shot.shadow[i] if i < len(shot.shadow) else None)
+            drawn_shadow = shadow if shadow is not None else ShadowCrop.empty()
             if ex.frames or video or gif:
                 comp = shot.comp_frame(i)  # composited once, for the sequence, the video and the GIF
                 if ex.frames:
                     # The rows the ball and shadow were drawn in: outside them the frame is the plate.
-                    drawn = ball.window if shadow is None else ball.window.union(shadow.window)
                     files.submit(comp_png.write, tmp / "comp" / frame_name(stem, "", number), comp,
-                                 _rows_of(drawn, W, H))
+                                 _rows_of(ball.window.union(drawn_shadow.window), W, H))
                 if video:
                     video.send(comp)
                 if gif:
@@ -686,10 +688,8 @@ def _write_frames(shot, tmp: Path, stem: str, frames: Iterable[int], n: int) -> 
                 # background (no ball, no shadow), so the full frame is never made.
                 files.submit(ball_png.write_over, tmp / "ball" / frame_name(stem, "_ball", number),
                              ball_srgb_crop(ball, bits), ball.x0, ball.y0)
-                shadow_patch = (np.zeros((0, 0), np.uint8 if bits == 8 else np.uint16), 0, 0) if shadow is None \
-                    else (shadow_matte_crop(shadow, bits), shadow.x0, shadow.y0)
                 files.submit(shadow_png.write_over, tmp / "shadow" / frame_name(stem, "_shadow", number),
-                             *shadow_patch)
+                             shadow_matte_crop(drawn_shadow, bits), drawn_shadow.x0, drawn_shadow.y0)
             if ball_mov:
                 ball_mov.send(ball_srgb(ball, W, H, 16))
                 shadow_mov.send(shadow_matte(shadow, W, H, 16))

@@ -160,14 +160,19 @@ def _ray_slopes(K: Intrinsics, w: int, h: int) -> tuple[np.ndarray, np.ndarray]:
     return u, v
 
 
+def _points(z: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """(h, w, 3) float32 camera-space points of depth z (h, w) along rays of slopes u (w,) and v (h,)."""
+    P = np.empty(z.shape + (3,), np.float32)
+    P[..., 0], P[..., 1], P[..., 2] = u[None, :] * z, v[:, None] * z, z
+    return P
+
+
 def _receivers(z: np.ndarray, u: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """:func:`receivers` of depth z (h, w) float32 with the rays' slopes u (w,) and v (h,)."""
     h, w = z.shape
     valid = z > 0
-    u = u[None, :]
-    v = v[:, None]
-    P = np.empty((h, w, 3), np.float32)
-    P[..., 0], P[..., 1], P[..., 2] = u * z, v * z, z
+    P = _points(z, u, v)
+    u, v = u[None, :], v[:, None]
 
     def tangent(axis: int) -> tuple[np.ndarray, np.ndarray]:
         # Differences to the previous and to the next sample along ``axis``; none past the ends.
@@ -266,8 +271,7 @@ class Receivers:
                 dst = (slice(r0 - y0, r1 - y0), slice(c0 - x0, c1 - x0))
                 src = (slice(r0 - ty * T, r1 - ty * T), slice(c0 - tx * T, c1 - tx * T))
                 z[dst], N[dst], valid[dst] = tz[src], tN[src], tvalid[src]
-        P = np.empty((h, w, 3), np.float32)
-        P[..., 0], P[..., 1], P[..., 2] = u[None, :] * z, v[:, None] * z, z  # as _receivers makes them
+        P = _points(z, u, v)
         # The window's edge, one-sided there as in the window alone: its first two and last two
         # rows as one image (rows 0 and 3 see only their neighbour on the window's side), then
         # the same for its columns.
