@@ -1,6 +1,6 @@
 """The scene on photos with known depth: floors, floor normals, camera height, depth error, and throws.
 
-    .venv/bin/python benchmarks/bench_scene.py [--nyu ../shared/data/real-nyu] [--procrooms 100] [--boxes 20]
+    .venv/bin/python benchmarks/bench_scene.py [--nyu ../shared/data/real-nyu] [--procrooms 100] [--boxes 60]
                                                [--out bench_scene.json]
 
 Three sets, each with its true depth and its true focal length given (as EXIF would):
@@ -15,7 +15,10 @@ AbsRel and delta1 unscaled and median-scaled, and the median L2 3D (x1e-4 m^2, 3
 with a 95% bootstrap interval over views) of fixed throws simulated on the estimated scene against the
 same launch on the true depth, the first landing error (metres between the first bounces on the two
 scenes; median and 90th percentile, of the throws that bounce in both), and the share of those throws
-put closer to the truth than the box prior puts them. Six throws a view (from 30, 50 and 70% of the
+put closer to the truth than the box prior puts them. Under each table, the comparisons the scene issue's
+targets make (``learned`` against ``prior``, ``learned, full`` against ``learned``), paired throw by
+throw: the geometric mean over throws of the ratio of their L2, with a 95% interval that resamples
+whole views, and the share of throws the first puts closer. Six throws a view (from 30, 50 and 70% of the
 width, 40% down, at 0.6 and 2.5 m/s) on ProcRooms and the box rooms; 30 on each NYU frame (from 20,
 35, 50, 65 and 80% of the width, 35 and 50% down, at 0.6, 1.5 and 2.5 m/s), since three frames of six
 throws gave medians that a change of 1e-6 in the depth moved by a third.
@@ -274,7 +277,30 @@ def summarise(rows: list[dict]) -> dict:
             "landed": len(landed),
             "l2_ci": median_interval([x["l2_3d"] for x in r]),
             "closer_than_prior": closer_share(rows, method)}
-    return out
+    paired = {f"{a} / {b}": p for a, b in TARGETS if (p := paired_ratio(rows, a, b)) is not None}
+    return {"methods": out, "paired": paired}
+
+
+TARGETS = (("learned", "prior"), ("learned, full", "learned"))
+"""(method, against): the scene issue's targets, --resim off ahead of the prior and full ahead of off."""
+
+
+def paired_ratio(rows: list[dict], method: str, against: str, n_boot: int = 1000, seed: int = 0) -> dict | None:
+    """``method`` against ``against`` throw by throw, on the views where both ran every throw: the geometric
+    mean of L2 ratios with a 95% bootstrap interval over whole views, and the share of throws ``method``
+    puts closer. Medians of a few hundred throws move by a third between sets of 20 rooms (a bounce takes
+    whichever triangle it meets); the pairs do not."""
+    logs = [np.log(np.maximum(row[method]["l2_3d"], 1e-9)) - np.log(np.maximum(row[against]["l2_3d"], 1e-9))
+            for row in rows if method in row and against in row
+            and len(row[method]["l2_3d"]) == len(row[against]["l2_3d"]) > 0]
+    if not logs:
+        return None
+    rng = np.random.default_rng(seed)
+    boot = [np.exp(np.mean(np.concatenate([logs[j] for j in rng.integers(0, len(logs), len(logs))])))
+            for _ in range(n_boot)]
+    every = np.concatenate(logs)
+    return {"ratio": float(np.exp(every.mean())), "ci": [float(q) for q in np.percentile(boot, [2.5, 97.5])],
+            "closer": float(np.mean(every < 0)), "throws": len(every)}
 
 
 def closer_share(rows: list[dict], method: str) -> float | None:
@@ -304,7 +330,7 @@ def markdown(name: str, s: dict) -> str:
              "median-scaled AbsRel / delta1 | first landing err med / p90 (m) | "
              "L2 3D median [95% interval] (x1e-4 m^2) | closer than prior |",
              "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
-    for m, v in s.items():
+    for m, v in s["methods"].items():
         h = "-" if v["height_med"] is None else f"{v['height_med']:.2f}"
         land = ("-" if v["landing_med"] is None else
                 f"{v['landing_med']:.2f} / {v['landing_p90']:.2f} ({v['landed']} of {v['throws']})")
@@ -313,6 +339,11 @@ def markdown(name: str, s: dict) -> str:
                      f"{land} | "
                      f"{v['l2_med']:.0f} [{v['l2_ci'][0]:.0f}, {v['l2_ci'][1]:.0f}] ({v['throws']} throws) | "
                      f"{'-' if v['closer_than_prior'] is None else format(v['closer_than_prior'], '.0%')} |")
+    if s["paired"]:
+        lines.append("")
+    for name, p in s["paired"].items():
+        lines.append(f"- paired, {name}: L2 ratio {p['ratio']:.3f} [{p['ci'][0]:.3f}, {p['ci'][1]:.3f}], "
+                     f"closer on {p['closer']:.0%} of {p['throws']} throws")
     return "\n".join(lines) + "\n"
 
 
@@ -320,7 +351,9 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--nyu", default=str(REPO.parent / "shared" / "data" / "real-nyu"))
     ap.add_argument("--procrooms", type=int, default=100)
-    ap.add_argument("--boxes", type=int, default=20)
+    ap.add_argument("--boxes", type=int, default=60,
+                    help="box rooms (default 60: on 20, the three blocks of 20 ranked --resim off and the prior "
+                         "differently)")
     ap.add_argument("--seed", type=int, default=7)
     ap.add_argument("--methods", default=None, help="semicolon-separated subset of the methods (default: all)")
     ap.add_argument("--sets", default="nyu,procrooms,boxes", help="comma-separated: nyu, procrooms, boxes")
