@@ -599,8 +599,9 @@ def scene_geometry(z: np.ndarray, valid: np.ndarray, K: Intrinsics, settings: Ge
         if floor is not None:
             gravity, source = -floor.normal * g, "floor"
         else:
+            # The shot says so, once (``pipeline.NO_FLOOR``): this runs again inside the re-simulation
+            # and for every sample of a data set.
             gravity, source = gravity_from_pitch(camera.pitch_or_level, g), "pitch"
-            log.warning("no floor plane found; gravity from --pitch %.1f deg", camera.pitch_or_level)
     if floor is not None:
         log.info("floor found %.2f m below the camera, tilted %.1f deg from the camera's down axis",
                  floor.offset, math.degrees(math.acos(np.clip(floor.normal @ -np.array([0, 1.0, 0]), -1, 1))))

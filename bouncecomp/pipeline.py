@@ -31,6 +31,9 @@ from .trajectory import Trajectory, pixel_track
 log = logging.getLogger("bouncecomp")
 
 STAGES = ("load", "calibrate", "depth", "geometry", "physics", "resim", "render")
+NO_FLOOR = "no floor found"
+"""How a shot's note starts when the scene has no floor and gravity is the camera's guess: the CLI shows
+that note as a warning (the bounces are only as right as that guess)."""
 StageCallback = Callable[[str, float], None]
 
 
@@ -357,8 +360,8 @@ def estimate_scene(photo: str | Path | Photo, config: Optional[ShotConfig] = Non
     raw_depth = depth
     geo, depth = build_geometry(raw_depth, Kw, cfg, camera.settings, upright, measured=depth.measured)
     notes += list(geo.notes)
-    if geo.gravity_source == "pitch":
-        notes.append(f"no floor found: gravity from --pitch {camera.settings.pitch_or_level:g} deg")
+    if geo.gravity_source == "pitch":  # neither lines nor --pitch/--roll (those hold gravity themselves)
+        notes.append(f"{NO_FLOOR}: gravity from a level camera (give --pitch if it looks up or down)")
     done("geometry", t0)
     return Scene(cfg, photo, work, scale, K, Kw, camera, backend_name, raw_depth, depth, geo, timings, notes,
                  encoding)

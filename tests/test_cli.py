@@ -197,6 +197,22 @@ def test_python_dash_m_runs_the_same_command_line():
     assert r.returncode == 2 and "no-such-photo.jpg" in r.stderr and "Traceback" not in r.stderr
 
 
+def test_a_scene_without_a_floor_warns_once(tmp_path):
+    """A flat grey photo: no lines, and the learned depth shows no floor. The shot still runs (gravity from a
+    level camera) and says so in one warning, though the geometry is built again inside the re-simulation."""
+    import subprocess
+    import sys
+
+    flat = tmp_path / "flat.png"
+    Image.fromarray(np.full((120, 160, 3), 128, np.uint8)).save(flat)
+    r = subprocess.run([sys.executable, "-m", "bouncecomp", str(flat), "--out", str(tmp_path / "o"), "--preview",
+                        "--no-cache", "-q", "--duration", "0.6", "--fps", "10"],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert r.stderr.count("no floor found") == 1 and "WARNING" in r.stderr, r.stderr
+    assert "level camera" in r.stderr and "Traceback" not in r.stderr
+
+
 @pytest.mark.skipif(real_nyu_dir() is None, reason="the real NYU samples are not beside this checkout")
 def test_file_backend_on_real_nyu_lands_on_the_floor(tmp_path):
     nyu = real_nyu_dir()
