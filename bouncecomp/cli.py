@@ -257,7 +257,7 @@ def render_cmd(
     _setup_logging(quiet or as_json)
     with _boundary("nothing was written"):
         from .export import check_exports, check_output_root, write_shot
-        from .pipeline import NO_FLOOR, compose, render_frames
+        from .pipeline import compose, is_warning, render_frames
         from .cache import cached_arrays
         from .image import photo_pixels
         from .render.process import start as start_renderer
@@ -287,7 +287,7 @@ def render_cmd(
             result = compose(photo, vcfg, on_stage=on_stage, render=False, cache=shot["cache"] is not False)
             for note in result.notes:
                 log = logging.getLogger("bouncecomp")
-                (log.warning if note.startswith(NO_FLOOR) else log.info)(note)
+                (log.warning if is_warning(note) else log.info)(note)
             name = f"{result.stem}_v{k}" if shot["variants"] > 1 else None
             # Each frame is written while the next one renders.
             folders.append(write_shot(result, out_dir, name=name,

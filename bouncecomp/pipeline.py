@@ -32,8 +32,13 @@ log = logging.getLogger("bouncecomp")
 
 STAGES = ("load", "calibrate", "depth", "geometry", "physics", "resim", "render")
 NO_FLOOR = "no floor found"
-"""How a shot's note starts when the scene has no floor and gravity is the camera's guess: the CLI shows
-that note as a warning (the bounces are only as right as that guess)."""
+"""How a shot's note starts when the scene has no floor and gravity is the camera's guess."""
+
+
+def is_warning(note: str) -> bool:
+    """Whether a shot's note is shown as a warning (by ``bouncecomp PHOTO`` and by a batch's shots): the
+    bounces are only as right as the camera's guess when there is no floor."""
+    return note.startswith(NO_FLOOR)
 StageCallback = Callable[[str, float], None]
 
 

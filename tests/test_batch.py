@@ -12,6 +12,7 @@ import signal
 import subprocess
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -426,6 +427,19 @@ def test_ctrl_c_then_kill_9_then_resume(tmp_path):
     assert not [p.name for p in out.iterdir() if p.name.startswith(".") and p.name != batch.LOCK_NAME]
     assert tree(out) == tree(reference)
 
+
+def test_a_shot_without_a_floor_reports_it_as_a_warning(tmp_path):
+    """A flat grey photo has no lines and its learned depth no floor: the batch's shot still succeeds, and the
+    warning a single shot prints comes back with it, once."""
+    folder = tmp_path / "in"
+    folder.mkdir()
+    Image.fromarray(np.full((120, 160, 3), 128, np.uint8)).save(folder / "flat.png")
+    cfg = replace(ShotConfig(), resim="off", physics=update(ShotConfig().physics, duration=0.5),
+                  export=update(ShotConfig().export, fps=10, video=False))
+    summary = batch.run_batch(batch.plan_batch([folder], [cfg], tmp_path / "out"), LocalPool(1), cache=False)
+    assert len(summary.done) == 1 and not summary.failed
+    warnings = summary.done[0].warnings
+    assert sum("no floor found" in w for w in warnings) == 1, warnings
 
 
 def test_workers_are_recycled_and_the_outputs_do_not_change(tmp_path, monkeypatch):

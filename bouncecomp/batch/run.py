@@ -61,7 +61,7 @@ def render_one(job: Job, out_root: str, cache: bool = True) -> dict:
     it there (False: ``--no-cache``).
     """
     from ..export import write_shot
-    from ..pipeline import compose
+    from ..pipeline import compose, is_warning
 
     logging.getLogger().handlers = [_collector]
     logging.captureWarnings(True)
@@ -71,6 +71,8 @@ def render_one(job: Job, out_root: str, cache: bool = True) -> dict:
     reason = ""
     try:
         shot = compose(photo, replace(job.config, photo=photo), cache=cache)
+        for note in filter(is_warning, shot.notes):
+            logging.getLogger("bouncecomp").warning(note)
         write_shot(shot, out_root, name=job.name)
     except Exception as exc:  # noqa: BLE001 - the shot's boundary: recorded in failures.json, the batch goes on
         reason = failure_reason(exc)
