@@ -285,8 +285,8 @@ def render_cmd(
         folders = []
         for k, vcfg in enumerate(variant_configs(cfg, shot["variants"]), start=1):
             result = compose(photo, vcfg, on_stage=on_stage, render=False, cache=shot["cache"] is not False)
+            log = logging.getLogger("bouncecomp")
             for note in result.notes:
-                log = logging.getLogger("bouncecomp")
                 (log.warning if is_warning(note) else log.info)(note)
             name = f"{result.stem}_v{k}" if shot["variants"] > 1 else None
             # Each frame is written while the next one renders.

@@ -39,6 +39,8 @@ def is_warning(note: str) -> bool:
     """Whether a shot's note is shown as a warning (by ``bouncecomp PHOTO`` and by a batch's shots): the
     bounces are only as right as the camera's guess when there is no floor."""
     return note.startswith(NO_FLOOR)
+
+
 StageCallback = Callable[[str, float], None]
 
 
