@@ -1,6 +1,7 @@
 """Shared synthetic scenes with known answers."""
 from __future__ import annotations
 
+import signal
 from pathlib import Path
 
 import numpy as np
@@ -9,6 +10,13 @@ import pytest
 from bouncecomp.camera import Intrinsics, pixel_grid
 
 REPO = Path(__file__).resolve().parent.parent
+
+
+def default_sigint() -> None:
+    """``preexec_fn`` for a child a test presses Ctrl-C on: SIGINT does what it does in a terminal. A test
+    run started in the background by a shell (``cmd &``, a backgrounded ``make``) ignores SIGINT, a child
+    inherits that, and Python then never raises KeyboardInterrupt in it."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
 def real_nyu_dir() -> Path | None:

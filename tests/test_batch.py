@@ -27,6 +27,7 @@ from bouncecomp.cli import app
 from bouncecomp.config import ShotConfig, update
 from bouncecomp.errors import BouncecompError
 from bouncecomp.workers import LocalPool
+from conftest import default_sigint
 
 runner = CliRunner()
 FAST = ["--duration", "0.5", "--fps", "10", "--no-video"]
@@ -401,7 +402,7 @@ def test_ctrl_c_then_kill_9_then_resume(tmp_path):
     out = tmp_path / "out"
     manifest = out / batch.MANIFEST_NAME
 
-    proc = subprocess.Popen(_batch_command(photos, out, *args), start_new_session=True,
+    proc = subprocess.Popen(_batch_command(photos, out, *args), start_new_session=True, preexec_fn=default_sigint,
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     _wait_for_record(manifest, proc)
     time.sleep(0.3)  # into the middle of the next shots

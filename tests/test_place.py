@@ -32,7 +32,7 @@ from bouncecomp.place import server as place_server
 from bouncecomp.place.server import PlaceSession, command_line, make_server, number_text, throw_flags
 
 from cdp import Browser, find_chromium
-from conftest import REPO, plane_depth
+from conftest import REPO, default_sigint, plane_depth
 
 CHROMIUM = find_chromium()
 FAST = {"duration": 0.6, "fps": 10.0, "resim": "off"}
@@ -330,20 +330,13 @@ def test_cli_place_bad_photo_is_renders_error(tmp_path):
 
 # --- the page in a real browser, the server a real `bouncecomp place` ------------------------------
 
-def _default_sigint() -> None:
-    """In the server's process before it starts: Ctrl-C does what it does in a terminal. A test run
-    started in the background by a shell (``cmd &``) ignores SIGINT, and a child inherits that, so the
-    server would not stop when the test presses Ctrl-C."""
-    signal.signal(signal.SIGINT, signal.SIG_DFL)
-
-
 def _start_place(photo, depth, out) -> tuple[subprocess.Popen, str]:
     env = {**os.environ, "PYTHONPATH": str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", "")}
     proc = subprocess.Popen([sys.executable, "-m", "bouncecomp.cli", "place", str(photo), "--depth", str(depth),
                              "--no-browser", "--out", str(out), "--duration", "0.6", "--fps", "10",
                              "--resim", "off"],
                             stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True, env=env,
-                            preexec_fn=_default_sigint)
+                            preexec_fn=default_sigint)
     lines = []
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline:
