@@ -23,7 +23,7 @@ from rich.markup import escape
 from rich.table import Table
 
 from . import __version__
-from .errors import EXIT_SHOT_FAILED, BouncecompError, InputError
+from .errors import EXIT_SHOT_FAILED, BouncecompError, InputError, ShotError
 
 err = Console(stderr=True, highlight=False, soft_wrap=True)  # one error, one line
 out = Console(highlight=False)
@@ -100,6 +100,17 @@ def _boundary(interrupted: str = ""):
         raise typer.Exit(130) from None
     except Exception as exc:  # noqa: BLE001 - the boundary
         _fail(exc)
+
+
+@contextlib.contextmanager
+def _naming(photo):
+    """A shot that fails for what is in ``photo`` (the ball cannot start, no floor to land on) says which photo."""
+    try:
+        yield
+    except ShotError as exc:
+        if exc.path is not None:
+            raise
+        raise ShotError(str(exc), path=photo) from None
 
 
 def _shot_options(
@@ -283,15 +294,16 @@ def render_cmd(
 
             draw_soon(cfg.ball, store=store)
         folders = []
+        log = logging.getLogger("bouncecomp")
         for k, vcfg in enumerate(variant_configs(cfg, shot["variants"]), start=1):
-            result = compose(photo, vcfg, on_stage=on_stage, render=False, cache=shot["cache"] is not False)
-            log = logging.getLogger("bouncecomp")
-            for note in result.notes:
-                (log.warning if is_warning(note) else log.info)(note)
-            name = f"{result.stem}_v{k}" if shot["variants"] > 1 else None
-            # Each frame is written while the next one renders.
-            folders.append(write_shot(result, out_dir, name=name,
-                                      frames=render_frames(result, on_stage=on_stage, renderer=renderer)))
+            with _naming(photo):
+                result = compose(photo, vcfg, on_stage=on_stage, render=False, cache=shot["cache"] is not False)
+                for note in result.notes:
+                    (log.warning if is_warning(note) else log.info)(note)
+                name = f"{result.stem}_v{k}" if shot["variants"] > 1 else None
+                # Each frame is written while the next one renders.
+                folders.append(write_shot(result, out_dir, name=name,
+                                          frames=render_frames(result, on_stage=on_stage, renderer=renderer)))
         folder = folders[0]
     summary = {
         "photo": str(photo), "output": str(folder), "outputs": [str(f) for f in folders], "frames": len(result.frames), "fps": cfg.export.fps,
@@ -417,6 +429,7 @@ def train_resim_cmd(
     energy_weight: Annotated[Optional[float], typer.Option(help="Weight of a penalty on every rise of the ball's energy in G's output (not in the paper; 0 = the paper's loss). Default: the shipped networks' weight.")] = None,
     hidden: Annotated[Optional[int], typer.Option(help="Width of every MLP layer of G, H, D and the baselines. Default: the shipped networks' width.")] = None,
     layers: Annotated[Optional[int], typer.Option(help="Layers per MLP. Default: the shipped networks' count.")] = None,
+    g_sees_start: Annotated[Optional[bool], typer.Option("--g-sees-start/--g-shape-only", help="Whether G reads where the throw starts beside the trajectory's shape (the paper's G reads the shape only). Default: as the shipped networks.")] = None,
     device: Annotated[str, typer.Option(help="auto (CUDA when present), cpu or cuda.")] = "auto",
     work: Annotated[Path, typer.Option(help="Checkpoint, CSV log and plots; re-running resumes from here.")] = Path("runs/resim"),
     models: Annotated[Path, typer.Option("--out", help="Where the weights and card go.")] = Path("models"),
@@ -439,7 +452,9 @@ def train_resim_cmd(
         layers = ResimConfig.layers if layers is None else layers
         if hidden < 1 or layers < 1:
             raise InputError(f"--hidden and --layers must be at least 1, got {hidden} and {layers}")
-        net = ResimConfig(hidden=hidden, layers=layers)
+        if g_sees_start is None:
+            g_sees_start = ResimConfig.g_sees_start
+        net = ResimConfig(hidden=hidden, layers=layers, g_sees_start=g_sees_start)
         settings = ResimTrainSettings(epochs=epochs, batch_size=batch_size, lr=lr, device=device, baselines=baselines,
                                       keep=keep, energy_weight=energy_weight, net=net)
         command = " ".join(["bouncecomp", "train", "resim", *[a for d in data for a in ("--data", str(d))],
@@ -449,7 +464,9 @@ def train_resim_cmd(
                            + ["--energy-weight", f"{energy_weight:g}"]
                            + (["--scene", scene] if scene != "raw" else [])
                            + (["--hidden", str(hidden)] if hidden != ResimConfig.hidden else [])
-                           + (["--layers", str(layers)] if layers != ResimConfig.layers else []))
+                           + (["--layers", str(layers)] if layers != ResimConfig.layers else [])
+                           + (["--g-sees-start" if g_sees_start else "--g-shape-only"]
+                              if g_sees_start != ResimConfig.g_sees_start else []))
 
         def report(r: dict) -> None:
             if r["epoch"] % 10 == 0 or r["epoch"] == epochs:

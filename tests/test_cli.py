@@ -324,3 +324,15 @@ def test_depth_command_writes_metres_millimetres_and_a_preview(tmp_path):
     assert not list((tmp_path / "d").glob(".*tmp*"))
     r = CliRunner().invoke(app, ["depth", str(tmp_path / "nope.jpg"), "--out", str(tmp_path / "d")])
     assert r.exit_code == 2 and "nope.jpg" in r.output and "Traceback" not in r.output
+
+
+def test_a_shot_that_cannot_be_made_names_its_photo_and_writes_nothing(photo, tmp_path):
+    """A wall 5 cm in front of the lens leaves the ball nowhere to start: one line that names the photo, exit 1."""
+    near = tmp_path / "near.npy"
+    np.save(near, np.full((150, 200), 0.05, np.float32))
+    out = tmp_path / "out"
+    r = _run("render", photo, "--out", out, "--depth", near, *FAST[:4])
+    assert r.exit_code == 1, r.output
+    lines = [ln for ln in r.output.splitlines() if ln.startswith("error:")]
+    assert lines == [f"error: {photo}: the ball cannot start here: it overlaps the scene all the way to the camera"]
+    assert "Traceback" not in r.output and _outputs(out) == []
