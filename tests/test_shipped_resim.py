@@ -48,15 +48,19 @@ def test_numpy_inference_computes_what_the_torch_networks_compute(models):
     shipped_G, shipped_H = TrajectoryUpdate(cfg), DepthCorrection(cfg)
     shipped_G.load_state_dict(weights.load_safetensors(weights.models_dir() / "resim_G.safetensors"))
     shipped_H.load_state_dict(weights.load_safetensors(weights.models_dir() / "resim_H.safetensors"))
-    small = ResimConfig(image_size=12, hidden=20, encoding=8, layers=4)
-    random_G, random_H = TrajectoryUpdate(small), DepthCorrection(small)
-    with torch.no_grad():
-        for p in list(random_G.parameters()) + list(random_H.parameters()):
-            p.copy_(torch.randn_like(p) * 0.3)
-    for G, H, c in ((shipped_G, shipped_H, cfg), (random_G, random_H, small)):
+    cases = [(shipped_G, shipped_H, cfg)]
+    for sees_start in (False, True):  # G of the paper's inputs, and G that also reads where the throw starts
+        small = ResimConfig(image_size=12, hidden=20, encoding=8, layers=4, g_sees_start=sees_start)
+        random_G, random_H = TrajectoryUpdate(small), DepthCorrection(small)
+        with torch.no_grad():
+            for p in list(random_G.parameters()) + list(random_H.parameters()):
+                p.copy_(torch.randn_like(p) * 0.3)
+        cases.append((random_G, random_H, small))
+    for G, H, c in cases:
         G.eval(), H.eval()
         nG = infer.TrajectoryUpdate({k: v.numpy() for k, v in G.state_dict().items()})
         nH = infer.DepthCorrection({k: v.numpy() for k, v in H.state_dict().items()})
+        assert nG.sees_start == c.g_sees_start
         for _ in range(3):
             enc = rng.normal(size=c.image_size).astype(np.float32)
             x = (np.cumsum(rng.normal(0, 0.05, (T, 3)), 0) + [0.2, 0.4, 3.0]).astype(np.float32)
@@ -173,3 +177,23 @@ def test_a_full_shot_runs_the_depth_network_once_and_matches_a_second_pass(tmp_p
     again = throw_into(replace(scene, encoding=None), cfg)  # the encoding computed inside resimulate
     assert len(calls) == 2
     np.testing.assert_array_equal(shot.frames.position, again.frames.position)
+
+
+def test_a_g_that_sees_the_start_moves_with_it_and_one_that_does_not_stays():
+    """With ``g_sees_start`` G's correction depends on where the same shape of throw starts; without it, not."""
+    import torch
+
+    from bouncecomp.resim.nets import ResimConfig, TrajectoryUpdate
+
+    torch.manual_seed(0)
+    rng = np.random.default_rng(2)
+    shape = np.cumsum(rng.normal(0, 0.05, (T, 3)), 0).astype(np.float32)
+    enc = torch.as_tensor(rng.normal(size=(1, 12)).astype(np.float32))
+    for sees_start in (False, True):
+        G = TrajectoryUpdate(ResimConfig(image_size=12, hidden=20, encoding=8, layers=3, g_sees_start=sees_start))
+        with torch.no_grad():
+            for p in G.parameters():
+                p.copy_(torch.randn_like(p) * 0.3)
+            moved = [G(enc, torch.as_tensor((shape + s)[None]), torch.zeros(1, 1))[0].numpy() - s
+                     for s in (np.float32([0.2, 0.4, 3.0]), np.float32([-1.0, 0.9, 5.0]))]
+        assert np.abs(moved[0] - moved[1]).max() > 1e-3 if sees_start else np.abs(moved[0] - moved[1]).max() < 1e-5

@@ -51,6 +51,9 @@ class ResimConfig:
     """Length of the trajectory encoding (the first MLP's output)."""
     layers: int = 3
     """Layers per MLP."""
+    g_sees_start: bool = False
+    """G reads where the throw starts (the first state, camera metres) beside its shape, as H, D and the
+    regressions do; the paper's G, and the networks shipped before 2026-12-21's last run, read the shape only."""
 
     def to_dict(self) -> dict:
         return asdict(self)

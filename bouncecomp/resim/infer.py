@@ -48,11 +48,15 @@ class TrajectoryUpdate:
 
     def __init__(self, tensors: dict[str, np.ndarray]):
         self.encode, self.decode = MLP(tensors, "encode."), MLP(tensors, "decode.")
+        # ResimConfig.g_sees_start, read off the first layer's width: the shape and z, and the start with it.
+        self.sees_start = self.encode.in_features == T * 3 + 4
+        if not (self.sees_start or self.encode.in_features == T * 3 + 1):
+            raise KeyError(f"G's first layer takes {self.encode.in_features} numbers, not {T * 3 + 1} or {T * 3 + 4}")
 
     def __call__(self, image: np.ndarray, x: np.ndarray, z: float) -> np.ndarray:
         """image (C,), x (T, 3), z ~ N(0, 1) -> X' (T, 3), all float32."""
         x = np.asarray(x, np.float32)
-        h = self.encode(np.concatenate([_relative(x), np.float32([z])]))
+        h = self.encode(np.concatenate([_relative(x), np.float32([z])] + ([x[0]] if self.sees_start else [])))
         delta = self.decode(np.concatenate([h, np.asarray(image, np.float32)])).reshape(T, 3)
         return x + (delta - delta[:1])  # the start state is known: never move it
 
