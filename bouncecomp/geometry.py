@@ -390,7 +390,13 @@ def upright_floor(z: np.ndarray, valid: np.ndarray, K: Intrinsics, upright: Upri
         b, c = np.polyfit(logz[keep], logw[keep], 1)
         r = logw - (c + b * logz)
         mad = float(np.median(np.abs(r[keep] - np.median(r[keep])))) + 1e-6
-        keep = np.abs(r) < 3.0 * 1.4826 * mad
+        # The band is centred on 0, not on the residuals' median: on a depth without noise (a render's, stored
+        # as float16) the residuals sit in steps off 0 and a band about 0 can hold none of them. Then the fit
+        # before stands (before this guard: a TypeError out of np.polyfit).
+        inliers = np.abs(r) < 3.0 * 1.4826 * mad
+        if inliers.sum() < 3:
+            break
+        keep = inliers
     b = float(np.clip(b, *REMAP_EXPONENT))
     c = float(np.median(logw[keep] - b * logz[keep]))
     # The network's scale: the floor keeps its geometric-mean depth.

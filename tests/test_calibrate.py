@@ -317,3 +317,20 @@ def test_a_frame_without_vertical_segments_needs_both_horizontals_well_seen():
     assert many.usable and _angle(many.down, down) < 1.0
     legs = calibrate(rgb, 500.0, segments=_segments([right, ahead, down], [8, 5, 6], pitch=pitch, seed=2))
     assert legs.usable and _angle(legs.down, down) < 1.0
+
+
+def test_a_noise_free_floor_in_two_exact_steps_is_held_upright_without_failing():
+    """A rendered depth has no noise: here a floor with a 12 mm rug over more than half of it, both exactly
+    flat. The remap's residuals then sit in two exact steps off zero, and the robust band about zero held
+    none of them: np.polyfit raised a TypeError out of the shot (seen on a ProcRooms clip's true depth)."""
+    K = Intrinsics(138.6, 138.6, 79.5, 59.5, 160, 120, "test")
+    p = math.radians(15.0)
+    down = np.array([0.0, math.cos(p), math.sin(p)])
+    u, v = np.meshgrid(np.arange(160.0), np.arange(120.0))
+    ray_down = np.stack([(u - K.cx) / K.fx, (v - K.cy) / K.fy, np.ones_like(u)], -1) @ down
+    height = np.where(u < 88, 1.25, 1.238)
+    z = np.minimum(np.where(ray_down > 0.05, height / np.maximum(ray_down, 1e-9), 6.0), 6.0).astype(np.float32)
+    geo = scene_geometry(z, np.ones(z.shape, bool), K, GeometrySettings(), CameraSettings(),
+                         upright=Upright(down, 1.0), measured=False)
+    assert geo.gravity_source == "lines" and _angle(geo.floor.normal, -down) < 1e-6
+    assert 1.238 <= geo.floor.offset <= 1.25 + 1e-3
