@@ -1,0 +1,142 @@
+"""How far the scene a shot builds from a depth map is from the room itself: ProcRooms throws
+simulated in that scene, against the same throws in the true room (the data set's trajectory).
+
+For each of the first ``--limit`` clips of an annotated split, the clip's launch is simulated (the
+networks' 30 states at 20 Hz) in the scene ``pipeline.build_geometry`` makes of
+- the learned depth the annotation stored (``depth0``, the scene Table 1's simulated rows start
+  from), held upright as the annotation's lines say;
+- the true depth map, held upright to the lines, and to the true gravity.
+
+Each is built under the shipped GeometrySettings and under each ``--variant`` (fields of
+GeometrySettings, e.g. ``fill_behind=0`` or ``discontinuity=0.25``). Printed per scene and setting:
+the mean L2 3D (x1e-4 m^2, Table 1's unit) with a 95% bootstrap interval, the median, and for a
+variant the paired mean difference to the shipped settings with its interval and the share of
+clips it puts closer. No network runs: this measures the scene, which caps every simulated row.
+
+    .venv/bin/python benchmarks/scene_vs_room.py --data data/procrooms/paper10k --limit 500 \\
+        --variant fill_behind=0 [--workers 2] [--out result.json]
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(REPO))
+
+SCENES = ("learned depth", "true depth, lines' up", "true depth, true up")
+SHIPPED = "shipped"
+
+
+def parse_variant(text: str) -> dict:
+    """'fill_behind=0,discontinuity=0.25' -> {'fill_behind': False, 'discontinuity': 0.25}."""
+    out = {}
+    for part in text.split(","):
+        key, _, value = part.partition("=")
+        out[key.strip()] = value.strip() in ("1", "true", "True") if key.strip() == "fill_behind" else float(value)
+    return out
+
+
+def _clips(job: tuple) -> dict:
+    """{setting: {scene: [L2 per clip]}} for clips ``indices`` of one split (one worker's share)."""
+    from dataclasses import replace
+
+    from bouncecomp.errors import BouncecompError
+    from bouncecomp.evaluate.table1 import _simulate_on, load_split, sample_setup
+    from bouncecomp.geometry import Upright
+    from bouncecomp.resim.nets import T
+    from bouncecomp.synth import load_manifest
+    from bouncecomp.synth.dataset import config_from_dict
+
+    folder, split, indices, variants = job
+    synth_cfg = config_from_dict(load_manifest(folder)["config"])
+    fields = ["index", "rgb", "depth", "intrinsics", "gravity", "ball", "ball_params", "surface", "surface_params",
+              "launch_position", "launch_velocity", "launch_spin", "trajectory", "depth0", "valid0", "down0",
+              "confidence0"]
+    s = load_split(folder, split, fields, scene="product")
+    out = {name: {scene: [] for scene in SCENES} for name in variants}
+    for i in indices:
+        K, cfg, upright, launch = sample_setup(s, i, synth_cfg)
+        gt = s["trajectory"][i].astype(np.float64)
+        z = s["depth"][i].astype(np.float32)
+        g = s["gravity"][i].astype(np.float64)
+        true_up = Upright(g / np.linalg.norm(g), 1.0, "lines")
+        inputs = {"learned depth": (s["depth0"][i].astype(np.float32), s["valid0"][i], upright),
+                  "true depth, lines' up": (z, np.isfinite(z) & (z > 0), upright),
+                  "true depth, true up": (z, np.isfinite(z) & (z > 0), true_up)}
+        for name, fields_ in variants.items():
+            c = replace(cfg, geometry=replace(cfg.geometry, **fields_))
+            for scene, (zz, valid, up) in inputs.items():
+                try:
+                    x = _simulate_on(zz, valid, K, c, launch, c.seed, T, float(synth_cfg.fps), up)
+                    out[name][scene].append(float(np.mean(np.sum((x - gt) ** 2, -1)) * 1e4))
+                except BouncecompError:
+                    out[name][scene].append(float("nan"))
+    return out
+
+
+def _interval(values: np.ndarray, rng, n_boot: int = 2000) -> list[float]:
+    means = [np.nanmean(values[rng.integers(0, len(values), len(values))]) for _ in range(n_boot)]
+    return [float(np.percentile(means, 2.5)), float(np.percentile(means, 97.5))]
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--data", required=True, type=Path)
+    ap.add_argument("--split", default="test")
+    ap.add_argument("--limit", type=int, default=500)
+    ap.add_argument("--variant", action="append", default=[], help="GeometrySettings fields, e.g. fill_behind=0")
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--out", type=Path)
+    args = ap.parse_args()
+
+    import logging
+
+    logging.getLogger("bouncecomp").setLevel(logging.ERROR)
+    from bouncecomp.evaluate.table1 import load_split
+
+    n = min(args.limit, len(load_split(args.data, args.split, ["index"], scene="product")["index"]))
+    variants = {SHIPPED: {}, **{v: parse_variant(v) for v in args.variant}}
+    shares = [list(range(k, n, args.workers)) for k in range(args.workers)]
+    with ProcessPoolExecutor(args.workers) as pool:
+        parts = list(pool.map(_clips, [(str(args.data), args.split, idx, variants) for idx in shares]))
+    per = {name: {scene: np.full(n, np.nan) for scene in SCENES} for name in variants}
+    for idx, part in zip(shares, parts):
+        for name in variants:
+            for scene in SCENES:
+                per[name][scene][idx] = part[name][scene]
+
+    rng = np.random.default_rng(0)
+    print(f"{args.data.name} {args.split}, first {n} clips: L2 3D x1e-4 m^2 against the true room")
+    result = {"data": str(args.data), "split": args.split, "n": n, "rows": []}
+    for scene in SCENES:
+        for name in variants:
+            v = per[name][scene]
+            row = {"scene": scene, "settings": name, "mean": float(np.nanmean(v)), "ci": _interval(v, rng),
+                   "median": float(np.nanmedian(v)), "failed": int(np.isnan(v).sum())}
+            line = (f"{scene:22s} {name:28s} mean {row['mean']:7.0f} [{row['ci'][0]:.0f}, {row['ci'][1]:.0f}]"
+                    f"  median {row['median']:6.0f}")
+            if name != SHIPPED:
+                d = v - per[SHIPPED][scene]
+                ok = np.isfinite(d)
+                row["minus_shipped"] = float(np.mean(d[ok]))
+                row["minus_shipped_ci"] = _interval(d[ok], rng)
+                row["closer"] = float(np.mean(d[ok] < 0))
+                row["changed"] = float(np.mean(np.abs(d[ok]) > 1e-9))
+                line += (f"  minus shipped {row['minus_shipped']:+.0f} [{row['minus_shipped_ci'][0]:+.0f}, "
+                         f"{row['minus_shipped_ci'][1]:+.0f}], closer on {row['closer']:.0%} "
+                         f"(changed {row['changed']:.0%})")
+            print(line)
+            result["rows"].append(row)
+    if args.out:
+        result["per_clip"] = {name: {scene: per[name][scene].tolist() for scene in SCENES} for name in variants}
+        args.out.write_text(json.dumps(result, indent=1))
+
+
+if __name__ == "__main__":
+    main()
