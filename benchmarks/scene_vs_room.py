@@ -31,6 +31,8 @@ sys.path.insert(0, str(REPO))
 
 SCENES = ("learned depth", "true depth, lines' up", "true depth, true up")
 SHIPPED = "shipped"
+CHUNK = 20
+"""Clips per worker process (about 15 MB of pybullet's memory per scene it builds, six scenes a clip)."""
 
 
 def parse_variant(text: str) -> dict:
@@ -102,8 +104,9 @@ def main() -> None:
 
     n = min(args.limit, len(load_split(args.data, args.split, ["index"], scene="product")["index"]))
     variants = {SHIPPED: {}, **{v: parse_variant(v) for v in args.variant}}
-    shares = [list(range(k, n, args.workers)) for k in range(args.workers)]
-    with ProcessPoolExecutor(args.workers) as pool:
+    # Jobs of CHUNK clips, each in a fresh process: pybullet keeps the memory of every mesh it was given.
+    shares = [list(range(k, min(k + CHUNK, n))) for k in range(0, n, CHUNK)]
+    with ProcessPoolExecutor(args.workers, max_tasks_per_child=1) as pool:
         parts = list(pool.map(_clips, [(str(args.data), args.split, idx, variants) for idx in shares]))
     per = {name: {scene: np.full(n, np.nan) for scene in SCENES} for name in variants}
     for idx, part in zip(shares, parts):
