@@ -145,6 +145,15 @@ def test_a_render_process_that_dies_midway_leaves_the_rest_to_this_process(scene
         assert not r.alive
 
 
+def test_a_kept_render_process_that_died_after_its_frames_is_not_taken_for_alive(scene, tmp_path):
+    """Its frames were all read (nothing failed), then it died: the next shot must not ask it for frames."""
+    with RenderProcess(load_ball("tennis")) as r:
+        assert _written(scene, tmp_path, r) == scene[2] and r.alive
+        r._proc.kill()
+        r._proc.wait(10)
+        assert not r.alive
+
+
 def test_a_script_calling_the_app_renders_in_one_kept_process_and_is_not_run_again(tmp_path):
     # The render process is a fresh interpreter, not a spawned copy of the caller: a script without a __main__
     # guard runs once, its shots render in the process (this one never imports pyrender), and the second shot

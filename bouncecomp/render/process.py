@@ -131,6 +131,10 @@ class RenderProcess:
 
     @property
     def alive(self) -> bool:
+        """Neither failed nor gone: a process that died after sending its frames (they were read from the
+        socket, so nothing failed) is gone too, and the next shot renders here instead of asking it."""
+        if self._alive and self._proc.poll() is not None:
+            self._stop()
         return self._alive
 
     @property
