@@ -53,7 +53,7 @@ class ResimConfig:
     """Layers per MLP."""
     g_sees_start: bool = False
     """G reads where the throw starts (the first state, camera metres) beside its shape, as H, D and the
-    regressions do; the paper's G, and the networks shipped before 2026-12-21's last run, read the shape only."""
+    regressions do. The paper's G and the shipped one read the shape only (tried: models/README.md)."""
 
     def to_dict(self) -> dict:
         return asdict(self)
