@@ -32,6 +32,7 @@ sys.path.insert(0, str(REPO))
 SCENES = ("learned depth", "true depth, lines' up", "true depth, true up")
 SHIPPED = "shipped"
 CHUNK = 20
+N_BOOT = 2000
 """Clips per worker process (about 15 MB of pybullet's memory per scene it builds, six scenes a clip)."""
 
 
@@ -49,6 +50,7 @@ def _clips(job: tuple) -> dict:
     from dataclasses import replace
 
     from bouncecomp.errors import BouncecompError
+    from bouncecomp.evaluate import trajectory_metrics as tm
     from bouncecomp.evaluate.table1 import _simulate_on, load_split, sample_setup
     from bouncecomp.geometry import Upright
     from bouncecomp.resim.nets import T
@@ -76,15 +78,36 @@ def _clips(job: tuple) -> dict:
             for scene, (zz, valid, up) in inputs.items():
                 try:
                     x = _simulate_on(zz, valid, K, c, launch, c.seed, T, float(synth_cfg.fps), up)
-                    out[name][scene].append(float(np.mean(np.sum((x - gt) ** 2, -1)) * 1e4))
+                    out[name][scene].append(float(tm.l2_3d(x, gt)) * tm.SCALE["l2_3d"])
                 except BouncecompError:
                     out[name][scene].append(float("nan"))
     return out
 
 
-def _interval(values: np.ndarray, rng, n_boot: int = 2000) -> list[float]:
-    means = [np.nanmean(values[rng.integers(0, len(values), len(values))]) for _ in range(n_boot)]
-    return [float(np.percentile(means, 2.5)), float(np.percentile(means, 97.5))]
+def summarise(per: dict, name: str, split: str, n: int) -> tuple[dict, list[str]]:
+    """The printed table of ``per`` ({setting: {scene: (n,) L2 per clip}}), and the result's rows."""
+    from bouncecomp.evaluate.trajectory_metrics import bootstrap_ci
+
+    lines = [f"{name} {split}, first {n} clips: L2 3D x1e-4 m^2 against the true room"]
+    rows = []
+    for scene in SCENES:
+        for setting, by_scene in per.items():
+            v = np.asarray(by_scene[scene], np.float64)
+            mean, lo, hi = bootstrap_ci(v, N_BOOT)
+            row = {"scene": scene, "settings": setting, "mean": mean, "ci": [lo, hi],
+                   "median": float(np.nanmedian(v)), "failed": int(np.isnan(v).sum())}
+            line = f"{scene:22s} {setting:28s} mean {mean:7.0f} [{lo:.0f}, {hi:.0f}]  median {row['median']:6.0f}"
+            if setting != SHIPPED:
+                d = v - np.asarray(per[SHIPPED][scene], np.float64)
+                d = d[np.isfinite(d)]
+                diff, dlo, dhi = bootstrap_ci(d, N_BOOT)
+                row.update(minus_shipped=diff, minus_shipped_ci=[dlo, dhi], closer=float(np.mean(d < 0)),
+                           changed=float(np.mean(np.abs(d) > 1e-9)))
+                line += (f"  minus shipped {diff:+.0f} [{dlo:+.0f}, {dhi:+.0f}], closer on {row['closer']:.0%} "
+                         f"(changed {row['changed']:.0%})")
+            lines.append(line)
+            rows.append(row)
+    return {"rows": rows}, lines
 
 
 def main() -> None:
@@ -114,28 +137,9 @@ def main() -> None:
             for scene in SCENES:
                 per[name][scene][idx] = part[name][scene]
 
-    rng = np.random.default_rng(0)
-    print(f"{args.data.name} {args.split}, first {n} clips: L2 3D x1e-4 m^2 against the true room")
-    result = {"data": str(args.data), "split": args.split, "n": n, "rows": []}
-    for scene in SCENES:
-        for name in variants:
-            v = per[name][scene]
-            row = {"scene": scene, "settings": name, "mean": float(np.nanmean(v)), "ci": _interval(v, rng),
-                   "median": float(np.nanmedian(v)), "failed": int(np.isnan(v).sum())}
-            line = (f"{scene:22s} {name:28s} mean {row['mean']:7.0f} [{row['ci'][0]:.0f}, {row['ci'][1]:.0f}]"
-                    f"  median {row['median']:6.0f}")
-            if name != SHIPPED:
-                d = v - per[SHIPPED][scene]
-                ok = np.isfinite(d)
-                row["minus_shipped"] = float(np.mean(d[ok]))
-                row["minus_shipped_ci"] = _interval(d[ok], rng)
-                row["closer"] = float(np.mean(d[ok] < 0))
-                row["changed"] = float(np.mean(np.abs(d[ok]) > 1e-9))
-                line += (f"  minus shipped {row['minus_shipped']:+.0f} [{row['minus_shipped_ci'][0]:+.0f}, "
-                         f"{row['minus_shipped_ci'][1]:+.0f}], closer on {row['closer']:.0%} "
-                         f"(changed {row['changed']:.0%})")
-            print(line)
-            result["rows"].append(row)
+    result, lines = summarise(per, args.data.name, args.split, n)
+    print("\n".join(lines))
+    result = {"data": str(args.data), "split": args.split, "n": n, **result}
     if args.out:
         result["per_clip"] = {name: {scene: per[name][scene].tolist() for scene in SCENES} for name in variants}
         args.out.write_text(json.dumps(result, indent=1))

@@ -104,7 +104,8 @@ def _boundary(interrupted: str = ""):
 
 @contextlib.contextmanager
 def _naming(photo):
-    """A shot that fails for what is in ``photo`` (the ball cannot start, no floor to land on) says which photo."""
+    """A scene or throw that cannot be made of ``photo`` (the ball cannot start, nothing to bounce on) says which
+    photo; a failure writing the shot names its own file."""
     try:
         yield
     except ShotError as exc:
@@ -298,12 +299,12 @@ def render_cmd(
         for k, vcfg in enumerate(variant_configs(cfg, shot["variants"]), start=1):
             with _naming(photo):
                 result = compose(photo, vcfg, on_stage=on_stage, render=False, cache=shot["cache"] is not False)
-                for note in result.notes:
-                    (log.warning if is_warning(note) else log.info)(note)
-                name = f"{result.stem}_v{k}" if shot["variants"] > 1 else None
-                # Each frame is written while the next one renders.
-                folders.append(write_shot(result, out_dir, name=name,
-                                          frames=render_frames(result, on_stage=on_stage, renderer=renderer)))
+            for note in result.notes:
+                (log.warning if is_warning(note) else log.info)(note)
+            name = f"{result.stem}_v{k}" if shot["variants"] > 1 else None
+            # Each frame is written while the next one renders.
+            folders.append(write_shot(result, out_dir, name=name,
+                                      frames=render_frames(result, on_stage=on_stage, renderer=renderer)))
         folder = folders[0]
     summary = {
         "photo": str(photo), "output": str(folder), "outputs": [str(f) for f in folders], "frames": len(result.frames), "fps": cfg.export.fps,

@@ -40,8 +40,7 @@ class TrajectoryUpdate(nn.Module):
     def __init__(self, cfg: ResimConfig = ResimConfig(), dims: int = 3, noise: bool = True):
         super().__init__()
         self.cfg, self.dims, self.noise = cfg, dims, noise
-        self.sees_start = cfg.g_sees_start
-        self.encode = mlp(T * dims + (1 if noise else 0) + (dims if self.sees_start else 0), cfg.encoding,
+        self.encode = mlp(T * dims + (1 if noise else 0) + (dims if cfg.g_sees_start else 0), cfg.encoding,
                           cfg.hidden, cfg.layers)
         self.decode = mlp(cfg.encoding + cfg.image_size, T * dims, cfg.hidden, cfg.layers)
         nn.init.zeros_(self.decode[-1].weight)  # start at the identity: X' = X
@@ -54,7 +53,7 @@ class TrajectoryUpdate(nn.Module):
             if z is None:
                 z = torch.randn(len(x), 1, device=x.device)
             parts.append(z)
-        if self.sees_start:
+        if self.cfg.g_sees_start:
             parts.append(x[:, 0])
         h = self.encode(torch.cat(parts, 1))
         delta = self.decode(torch.cat([h, image], 1)).view(len(x), T, self.dims)
