@@ -38,10 +38,14 @@ N_BOOT = 2000
 
 def parse_variant(text: str) -> dict:
     """'fill_behind=0,discontinuity=0.25' -> {'fill_behind': False, 'discontinuity': 0.25}."""
+    from bouncecomp.config import GeometrySettings
+
     out = {}
     for part in text.split(","):
         key, _, value = part.partition("=")
-        out[key.strip()] = value.strip() in ("1", "true", "True") if key.strip() == "fill_behind" else float(value)
+        key = key.strip()
+        kind = type(getattr(GeometrySettings(), key))
+        out[key] = value.strip() in ("1", "true", "True") if kind is bool else kind(value)
     return out
 
 

@@ -273,6 +273,10 @@ class GeometrySettings:
     fill_behind: bool = True
     """Close the surface an occluder hides with a sheet behind it (``geometry.fill_behind_occluders``);
     False leaves the hole the occluder's outline cuts into the wall or floor behind it."""
+    solid_depth: float = 0.0
+    """With fill_behind, how deep an occluder is behind its front, as a multiple of its smaller extent
+    across the image (at most back to the surface behind it; ``geometry._solid_behind``); 0 keeps a
+    front alone."""
     max_depth: float = 30.0
     """Depth beyond this (metres) is treated as no surface."""
     scale: str = "blend"

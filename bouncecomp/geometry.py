@@ -134,13 +134,20 @@ def grid_mesh(z: np.ndarray, valid: np.ndarray, K: Intrinsics, settings: Geometr
     idx = np.arange(R * C).reshape(R, C)
     tris = _cell_triangles(idx, zs, ok, settings.discontinuity)
     if settings.fill_behind:
-        fill = fill_behind_occluders(np.where(ok, zs, 0.0), ok, settings.discontinuity, rows, cols)
+        fill, span = fill_behind_occluders(np.where(ok, zs, 0.0), ok, settings.discontinuity, rows, cols,
+                                           spans=True)
         filled = np.isfinite(fill) & (fill < settings.max_depth)
         if filled.any():
             verts = np.concatenate([verts, unproject(pix, np.where(filled, fill, 1.0).ravel(), K)])
             behind = np.where(filled, idx + R * C, idx)
             sheet = _cell_triangles(behind, np.where(filled, fill, zs), ok, settings.discontinuity)
             tris = np.concatenate([tris, sheet[(sheet >= R * C).any(axis=1)]])
+            if settings.solid_depth > 0:
+                extent = span * zs / K.fx  # the occluder's smaller extent across the image, in metres
+                back = np.where(filled, np.minimum(fill, zs + settings.solid_depth * extent), 1.0)
+                verts = np.concatenate([verts, unproject(pix, back.ravel(), K)])
+                front = tris[(tris < R * C).all(axis=1)]
+                tris = np.concatenate([tris, _solid_behind(front, filled.ravel(), 2 * R * C)])
     used = np.unique(tris)
     remap = -np.ones(len(verts), dtype=np.int64)
     remap[used] = np.arange(len(used))
@@ -161,6 +168,23 @@ def _cell_triangles(idx: np.ndarray, z: np.ndarray, ok: np.ndarray, discontinuit
     zmin = zt.min(axis=1)
     keep &= (zt.max(axis=1) - zmin) <= discontinuity * np.maximum(zmin, 1e-6)
     return idx.ravel()[cells[keep]]
+
+
+def _solid_behind(front: np.ndarray, filled: np.ndarray, offset: int) -> np.ndarray:
+    """The back and sides that make occluders solid: the triangles of the front sheet whose three
+    samples have a surface behind them (``filled``) are copied onto the back vertices (vertex index +
+    ``offset``), and each open edge of that part is joined to its copy by two triangles.
+
+    The sides run along the camera's rays, from an occluder's outline back, so the camera never sees
+    them; a ball passing beside an occluder meets its side instead of entering the space behind its
+    front.
+    """
+    part = front[filled[front].all(axis=1)]
+    edges = np.concatenate([part[:, [0, 1]], part[:, [1, 2]], part[:, [2, 0]]])
+    uniq, count = np.unique(np.sort(edges, axis=1), axis=0, return_counts=True)
+    p, q = uniq[count == 1].T
+    sides = np.concatenate([np.stack([p, q, q + offset], 1), np.stack([p, q + offset, p + offset], 1)])
+    return np.concatenate([part[:, [0, 2, 1]] + offset, sides])
 
 
 def _line_fill(z: np.ndarray, ok: np.ndarray, ratio: float, at: Optional[np.ndarray] = None
@@ -204,9 +228,9 @@ def _line_fill(z: np.ndarray, ok: np.ndarray, ratio: float, at: Optional[np.ndar
 
 
 def fill_behind_occluders(z: np.ndarray, ok: np.ndarray, ratio: float, rows: Optional[np.ndarray] = None,
-                          cols: Optional[np.ndarray] = None) -> np.ndarray:
+                          cols: Optional[np.ndarray] = None, spans: bool = False):
     """(R, C) grid depth (at pixel ``rows`` and ``cols``; default 0, 1, ...) -> the depth of the surface
-    hidden behind its occluders, NaN where none.
+    hidden behind its occluders, NaN where none (and with ``spans`` the span in pixels, inf where none).
 
     Each row and each column is filled on its own (``_line_fill``); a sample filled both ways takes the
     fill of the shorter span (the nearer known surface on either side).
@@ -219,7 +243,7 @@ def fill_behind_occluders(z: np.ndarray, ok: np.ndarray, ratio: float, rows: Opt
         f, s = _line_fill(z[:, c], ok[:, c], ratio, rows)
         better = s < best[:, c]
         fill[better, c], best[better, c] = f[better], s[better]
-    return fill
+    return (fill, best) if spans else fill
 
 
 def gravity_from_pitch(pitch_deg: float, g: float = 9.81) -> np.ndarray:

@@ -219,6 +219,60 @@ def test_a_ball_thrown_behind_a_pole_bounces_off_the_wall_instead_of_leaving_thr
     assert far[False] > 6.5
 
 
+def _open_edges(faces):
+    key = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1)
+    uniq, count = np.unique(key, axis=0, return_counts=True)
+    return uniq[count == 1]
+
+
+def test_a_solid_box_before_a_wall_is_closed_to_its_wall_and_the_camera_sees_the_same_scene():
+    from bouncecomp.geometry import segments_cross
+
+    K = Intrinsics.from_fov(64, 48, 60.0)
+    z = np.full((48, 64), 4.0, np.float32)
+    z[15:35, 20:44] = 2.0
+    ok = np.ones_like(z, bool)
+    sheet = grid_mesh(z, ok, K, GeometrySettings(max_triangles=10**6))
+    solid = grid_mesh(z, ok, K, GeometrySettings(max_triangles=10**6, solid_depth=100.0))
+    # The front sheet, the sheet behind and the box's four sides make one surface: its only open
+    # edges are the image's border (63 + 47 cells, twice), none around the box.
+    assert len(_open_edges(solid[1])) == 2 * (63 + 47)
+    # Without the sides, the box's front is open all round its outline (23 + 19 cells, twice).
+    assert len(_open_edges(sheet[1])) == 2 * (63 + 47) + 2 * (23 + 19)
+    # The sides run along the camera's rays: no ray from the camera to a point it sees crosses them.
+    from bouncecomp.camera import unproject
+
+    vv, uu = np.mgrid[0:48:3, 0:64:3]
+    pts = unproject(np.stack([uu.ravel(), vv.ravel()], 1).astype(float), z[vv, uu].ravel().astype(float), K)
+    assert not segments_cross(*solid[:2], np.zeros((len(pts), 3)), 0.999 * pts).any()
+    # A way from beside the box into the space behind its front meets the box's side, and only
+    # when the box is solid.
+    a, b = np.array([[-1.3, 0.0, 3.0]]), np.array([[0.0, 0.0, 3.0]])
+    assert segments_cross(*solid[:2], a, b)[0] and not segments_cross(*sheet[:2], a, b)[0]
+
+
+def test_a_ball_thrown_past_a_solid_pole_at_the_wall_behind_it_bounces_off_the_poles_side(small_K):
+    from bouncecomp.config import Ball, PhysicsSettings, Surface
+    from bouncecomp.physics import Launch, simulate
+
+    z = _wall_and_pole(small_K, wall=6.0, pole=4.0)
+    ball = Ball(name="test", radius=0.033, mass=0.057, restitution=0.75, drag_coefficient=0.0)
+    # As in the throw behind the pole above: beside the pole, between it and the wall, at the wall
+    # straight behind it; now the pole stands solid back to the wall, so its side turns the ball back.
+    start = np.array([0.73, 0.5, 5.0])
+    aim = np.array([0.0, 0.5, 6.0]) - start
+    launch = Launch(start, 4.0 * aim / np.linalg.norm(aim), np.zeros(3))
+    reach = {}
+    for solid in (True, False):
+        geo = scene_geometry(z, np.ones_like(z, bool), small_K, GeometrySettings(solid_depth=100.0 if solid else 0.0),
+                             CameraSettings())
+        traj, _ = simulate(geo, ball, Surface(name="rigid"), launch, PhysicsSettings(duration=0.3))
+        reach[solid] = np.abs(traj.position[:, 0]).min()
+    pole_side = 2 * 4.0 * (171 - 160) / (2 * small_K.fx)  # the pole's half width in metres, at 4 m
+    assert reach[False] < 0.05
+    assert reach[True] > 0.5 * pole_side
+
+
 def test_a_continued_state_behind_a_pole_stays_where_it_is_and_a_picked_start_there_is_brought_forward(small_K):
     from dataclasses import replace
 
