@@ -431,9 +431,11 @@ def train_resim_cmd(
     hidden: Annotated[Optional[int], typer.Option(help="Width of every MLP layer of G, H, D and the baselines. Default: the shipped networks' width.")] = None,
     layers: Annotated[Optional[int], typer.Option(help="Layers per MLP. Default: the shipped networks' count.")] = None,
     g_sees_start: Annotated[Optional[bool], typer.Option("--g-sees-start/--g-shape-only", help="Whether G reads where the throw starts beside the trajectory's shape (the paper's G reads the shape only). Default: as the shipped networks.")] = None,
+    seed: Annotated[int, typer.Option(help="Seed of the networks' initial weights, the batches and G's noise.")] = 0,
     device: Annotated[str, typer.Option(help="auto (CUDA when present), cpu or cuda.")] = "auto",
     work: Annotated[Path, typer.Option(help="Checkpoint, CSV log and plots; re-running resumes from here.")] = Path("runs/resim"),
     models: Annotated[Path, typer.Option("--out", help="Where the weights and card go.")] = Path("models"),
+    ensemble_into: Annotated[Optional[Path], typer.Option(help="Then add this run's G and H to the networks in this folder as a member of their ensemble (the same command there but for --seed); a shot averages the members.")] = None,
 ) -> None:
     _setup_logging(False)
     with _boundary("the checkpoint (every 10 epochs) is kept; re-run to resume"):
@@ -457,7 +459,7 @@ def train_resim_cmd(
             g_sees_start = ResimConfig.g_sees_start
         net = ResimConfig(hidden=hidden, layers=layers, g_sees_start=g_sees_start)
         settings = ResimTrainSettings(epochs=epochs, batch_size=batch_size, lr=lr, device=device, baselines=baselines,
-                                      keep=keep, energy_weight=energy_weight, net=net)
+                                      keep=keep, energy_weight=energy_weight, net=net, seed=seed)
         command = " ".join(["bouncecomp", "train", "resim", *[a for d in data for a in ("--data", str(d))],
                             "--epochs", str(epochs), "--batch-size", str(batch_size), "--lr", str(lr),
                             "--device", device] + (["--baselines"] if baselines else [])
@@ -467,15 +469,25 @@ def train_resim_cmd(
                            + (["--hidden", str(hidden)] if hidden != ResimConfig.hidden else [])
                            + (["--layers", str(layers)] if layers != ResimConfig.layers else [])
                            + (["--g-sees-start" if g_sees_start else "--g-shape-only"]
-                              if g_sees_start != ResimConfig.g_sees_start else []))
+                              if g_sees_start != ResimConfig.g_sees_start else [])
+                           + (["--seed", str(seed)] if seed else []))
 
         def report(r: dict) -> None:
             if r["epoch"] % 10 == 0 or r["epoch"] == epochs:
                 err.print(f"epoch {r['epoch']:5d}  G L2 {r['g_l2']:.4f}  val G L2 {r['val_g_l2']:.4f}"
                           f" (uncorrected {r['val_x0_l2']:.4f})  H {r['h_loss']:.4f}  {r['seconds']:.2f} s")
 
+        if ensemble_into is not None:  # refused now, not after the training
+            from .training.resim import check_ensemble_member
+
+            check_ensemble_member(ensemble_into, net, seed)
         result = train_from_dataset(data, work_dir=work, out=models, settings=settings, command=command,
                                     on_epoch=report, scene=scene)
+        if ensemble_into is not None:
+            from .training.resim import add_ensemble_member
+
+            members = add_ensemble_member(ensemble_into, models)["ensemble"]["members"]
+            err.print(f"added to the ensemble in {ensemble_into}: {len(members) + 1} runs")
     err.print("[bold green]done[/] " + ", ".join(result["paths"]))
     out.print_json(json.dumps(result["card"]["validation"]))
 

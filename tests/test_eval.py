@@ -82,6 +82,41 @@ def test_train_resim_sizes_the_networks_as_asked_and_the_card_says_so(tiny_world
     assert r.exit_code == 2 and "--hidden" in r.output and "Traceback" not in r.output
 
 
+def test_another_seed_joins_the_ensemble_and_a_shot_averages_it(tiny_world, tmp_path):
+    import shutil
+
+    from bouncecomp import weights
+    from bouncecomp.resim import infer, resimulate
+    from bouncecomp.training.resim import resim_split
+
+    ens = tmp_path / "ensemble"
+    shutil.copytree(tiny_world["models"], ens)
+    args = ["train", "resim", "--data", str(tiny_world["data"]), "--epochs", "3", "--batch-size", "4",
+            "--ensemble-into", str(ens)]
+    r = CliRunner().invoke(app, args + ["--seed", "5", "--work", str(tmp_path / "w5"), "--out", str(tmp_path / "s5")])
+    assert r.exit_code == 0, r.output
+    card = weights.read_card("resim", ens)
+    (member,) = card["ensemble"]["members"]
+    assert member["seed"] == 5 and "--seed 5" in member["reproduce"]
+    assert (ens / member["G"]).read_bytes() == (tmp_path / "s5" / "resim_G.safetensors").read_bytes()
+    # The same seed twice, or a run shaped otherwise, is refused in one line, and the card is left as it was.
+    for extra in (["--seed", "5"], ["--seed", "6", "--hidden", "24"]):
+        r = CliRunner().invoke(app, args + extra + ["--work", str(tmp_path / "w" / extra[1]),
+                                                    "--out", str(tmp_path / "o" / extra[1])])
+        assert r.exit_code == 2 and "Traceback" not in r.output and str(ens) in r.output.replace("\n", "")
+    assert weights.read_card("resim", ens) == card
+    resimulate.load_models.cache_clear()
+    try:
+        m = resimulate.load_models(str(ens))
+        x0 = resim_split([tiny_world["data"]], "train").x0[0]
+        enc = resim_split([tiny_world["data"]], "train").image[0]
+        runs = [weights.load_safetensors(p, numpy=True) for p in (ens / "resim_G.safetensors", ens / member["G"])]
+        each = [infer.TrajectoryUpdate(t)(enc, x0, 0.4) for t in runs]
+        np.testing.assert_allclose(resimulate.update_trajectory(m, enc, x0, 0.4), np.mean(each, axis=0), atol=1e-6)
+    finally:
+        resimulate.load_models.cache_clear()
+
+
 def test_eval_runs_every_row_and_writes_the_table(tiny_world):
     from bouncecomp.evaluate.table1 import GROUND_TRUTH, METHODS
 

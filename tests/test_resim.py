@@ -379,3 +379,41 @@ def test_a_phones_depth_map_in_metres_is_not_rescaled(tiny_models, tmp_path):
     assert shot.resim["depth_range"] == "kept: the depth map was given (the photo's own depth map)"
     np.testing.assert_allclose(shot.depth.z, z, atol=1e-3)
     np.testing.assert_array_equal(shot.frames.position, _shot(photo, resim="off").frames.position)
+
+
+def test_an_ensemble_on_the_card_averages_its_members_and_a_missing_member_is_one_clear_error(tiny_models):
+    from bouncecomp import weights
+    from bouncecomp.errors import BackendUnavailable
+    from bouncecomp.resim import infer, resimulate
+
+    cfg = ResimConfig(image_size=32, hidden=32, encoding=16, layers=2)
+    single = resimulate.load_models()
+    torch.manual_seed(1)
+    G1, H1 = TrajectoryUpdate(cfg), DepthCorrection(cfg)
+    weights.save_safetensors(G1.state_dict(), tiny_models / "resim_G.seed1.safetensors")
+    weights.save_safetensors(H1.state_dict(), tiny_models / "resim_H.seed1.safetensors")
+    card = weights.read_card("resim", tiny_models)
+    card["ensemble"] = {"members": [{"seed": 1, "G": "resim_G.seed1.safetensors", "H": "resim_H.seed1.safetensors"}]}
+    weights.write_card(card, "resim", tiny_models)
+    resimulate.load_models.cache_clear()
+    both = resimulate.load_models()
+    g1 = infer.TrajectoryUpdate({k: v.numpy() for k, v in G1.state_dict().items()})
+    h1 = infer.DepthCorrection({k: v.numpy() for k, v in H1.state_dict().items()})
+    rng = np.random.default_rng(3)
+    enc = rng.normal(size=32).astype(np.float32)
+    x = np.cumsum(rng.normal(0, 0.05, (T, 3)), 0) + [0.1, 0.3, 2.5]
+    out = resimulate.update_trajectory(both, enc, x, 0.7)
+    a, b = single.G(enc, x, 0.7), g1(enc, x, 0.7)
+    assert not np.allclose(a, b)
+    np.testing.assert_allclose(out, (a + b) / 2, rtol=0, atol=1e-6)
+    np.testing.assert_allclose(out[0], x[0], atol=1e-6)  # each member keeps the start, so does their mean
+    z = np.abs(rng.normal(3, 1, (40, 50))).astype(np.float32) + 0.5
+    ok = np.ones(z.shape, bool)
+    lo, hi = resimulate.correct_depth_range(both, enc, z, ok, x)
+    stats = infer.depth_statistics(z[ok])
+    (l0, h0), (l1, h1_) = single.H(enc, stats, both.G(enc, x, 0.0)), h1(enc, stats, both.G(enc, x, 0.0))
+    np.testing.assert_allclose([lo, hi], [np.sqrt(l0 * l1), np.sqrt(h0 * h1_)], rtol=1e-5)
+    (tiny_models / "resim_H.seed1.safetensors").unlink()
+    resimulate.load_models.cache_clear()
+    with pytest.raises(BackendUnavailable, match="resim_H.seed1.safetensors"):
+        resimulate.load_models()

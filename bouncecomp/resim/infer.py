@@ -76,6 +76,27 @@ class DepthCorrection:
         return float(np.exp(np.float32(lo))), float(np.exp(np.float32(hi)))
 
 
+class MeanTrajectoryUpdate:
+    """G of several training runs alike but for their seed: the mean of their outputs for one z."""
+
+    def __init__(self, members: list[TrajectoryUpdate]):
+        self.members = members
+
+    def __call__(self, image: np.ndarray, x: np.ndarray, z: float) -> np.ndarray:
+        return np.mean([g(image, x, z) for g in self.members], axis=0, dtype=np.float32)
+
+
+class MeanDepthCorrection:
+    """H of several training runs: the geometric mean of their (Z_min, Z_max), H's outputs being log depths."""
+
+    def __init__(self, members: list[DepthCorrection]):
+        self.members = members
+
+    def __call__(self, image: np.ndarray, depth_stats: np.ndarray, g_x0: np.ndarray) -> tuple[float, float]:
+        lo, hi = np.log([h(image, depth_stats, g_x0) for h in self.members]).mean(axis=0)
+        return float(np.exp(lo)), float(np.exp(hi))
+
+
 def depth_statistics(z: np.ndarray) -> np.ndarray:
     """(N,) valid depths in metres -> (DEPTH_STATS,) float32, as ``nets.depth_statistics``."""
     lz = np.log(np.maximum(np.asarray(z, np.float32), np.float32(1e-3)))

@@ -46,8 +46,8 @@ def models_available() -> bool:
 
 @dataclass(frozen=True)
 class ResimModels:
-    G: infer.TrajectoryUpdate
-    H: infer.DepthCorrection
+    G: infer.TrajectoryUpdate | infer.MeanTrajectoryUpdate
+    H: infer.DepthCorrection | infer.MeanDepthCorrection
     config: ResimConfig
 
 
@@ -59,9 +59,17 @@ def load_models(folder: Optional[str] = None) -> ResimModels:
         raise BackendUnavailable("the re-simulation networks",
                                  f"their weights ({', '.join(NAMES.values())}) are not in {root}; use --resim off")
     card = weights.read_card("resim", root)
-    return ResimModels(infer.TrajectoryUpdate(weights.load_safetensors(root / NAMES["G"], numpy=True)),
-                       infer.DepthCorrection(weights.load_safetensors(root / NAMES["H"], numpy=True)),
-                       ResimConfig(**card["config"]))
+    # Other seeds of the same training, when the card names them: their outputs are averaged with its own run's.
+    runs = [NAMES] + card.get("ensemble", {}).get("members", [])
+    missing = [run[k] for run in runs[1:] for k in ("G", "H") if not (root / run[k]).is_file()]
+    if missing:
+        raise BackendUnavailable("the re-simulation networks",
+                                 f"the card's ensemble names {', '.join(missing)}, not in {root}; use --resim off")
+    Gs = [infer.TrajectoryUpdate(weights.load_safetensors(root / run["G"], numpy=True)) for run in runs]
+    Hs = [infer.DepthCorrection(weights.load_safetensors(root / run["H"], numpy=True)) for run in runs]
+    if len(runs) == 1:
+        return ResimModels(Gs[0], Hs[0], ResimConfig(**card["config"]))
+    return ResimModels(infer.MeanTrajectoryUpdate(Gs), infer.MeanDepthCorrection(Hs), ResimConfig(**card["config"]))
 
 
 def network_states(traj: Trajectory) -> np.ndarray:

@@ -366,3 +366,45 @@ def train_from_dataset(folders, *, work_dir: str | Path, out: str | Path,
     }
     paths = save_nets(nets, out, card, settings.net)
     return {"paths": [str(p) for p in paths], "card": card}
+
+
+def add_ensemble_member(into: str | Path, run: str | Path) -> dict:
+    """Add the G and H that ``train_from_dataset`` wrote to ``run`` to the networks in ``into`` as a member
+    of their ensemble (``resimulate.load_models`` averages the members' outputs with the card's own run).
+
+    The run must be the same training as ``into``'s but for its seed: the same networks' shape and the
+    same annotations. Its weights are copied in as ``resim_G.seed<k>.safetensors`` and
+    ``resim_H.seed<k>.safetensors``, and ``into``'s card names them under ``ensemble.members`` with the
+    run's seed, command, kept epoch and validation. Returns the updated card.
+    """
+    import shutil
+
+    into, run = Path(into), Path(run)
+    card, member = weights.read_card("resim", into), weights.read_card("resim", run)
+    seed = member["training"]["seed"]
+    check_ensemble_member(into, ResimConfig(**member["config"]), seed)
+    if [d.get("annotation") for d in member["data"]] != [d.get("annotation") for d in card["data"]]:
+        raise InputError("the run learned from other annotations than the ensemble's", path=run)
+    members = card.get("ensemble", {}).get("members", [])
+    entry = {"seed": seed}
+    for name in ("G", "H"):
+        entry[name] = f"resim_{name}.seed{seed}.safetensors"
+        shutil.copyfile(run / f"resim_{name}.safetensors", into / entry[name])
+    entry.update(reproduce=member["reproduce"], kept_epoch=member["kept"]["epoch"], validation=member["validation"])
+    card["ensemble"] = {"rule": "G's states and H's log range averaged over the card's own run and these",
+                        "members": members + [entry]}
+    weights.write_card(card, "resim", into)
+    return card
+
+
+def check_ensemble_member(into: str | Path, net: ResimConfig, seed: int) -> None:
+    """Raise InputError (naming ``into``) unless a run of networks shaped ``net`` (its image size aside: the
+    data sets it) and of ``seed`` can join the ensemble in ``into``."""
+    card = weights.read_card("resim", into)
+    have = ResimConfig(**card["config"])
+    if replace(net, image_size=have.image_size) != have:
+        raise InputError("the networks there are shaped otherwise (the card's config differs from this run's)",
+                         path=into)
+    members = card.get("ensemble", {}).get("members", [])
+    if seed in [card["training"]["seed"]] + [m["seed"] for m in members]:
+        raise InputError(f"the ensemble there already has a run of seed {seed}", path=into)
