@@ -377,7 +377,7 @@ def add_ensemble_member(into: str | Path, run: str | Path) -> dict:
     ``resim_H.seed<k>.safetensors``, and ``into``'s card names them under ``ensemble.members`` with the
     run's seed, command, kept epoch and validation. Returns the updated card.
     """
-    import shutil
+    from ..workers import atomic_write
 
     into, run = Path(into), Path(run)
     card, member = weights.read_card("resim", into), weights.read_card("resim", run)
@@ -389,7 +389,7 @@ def add_ensemble_member(into: str | Path, run: str | Path) -> dict:
     entry = {"seed": seed}
     for name in ("G", "H"):
         entry[name] = f"resim_{name}.seed{seed}.safetensors"
-        shutil.copyfile(run / f"resim_{name}.safetensors", into / entry[name])
+        atomic_write(into / entry[name], (run / f"resim_{name}.safetensors").read_bytes())
     entry.update(reproduce=member["reproduce"], kept_epoch=member["kept"]["epoch"], validation=member["validation"])
     card["ensemble"] = {"rule": "G's states and H's log range averaged over the card's own run and these",
                         "members": members + [entry]}
