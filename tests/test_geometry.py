@@ -198,23 +198,24 @@ def test_nested_occluders_close_the_nearest_hidden_surface_first():
     assert np.isnan(fill).all()
 
 
-def test_a_ball_thrown_behind_a_pole_bounces_off_the_wall_instead_of_leaving_through_it(small_K):
+def _throw_past_the_pole(K, settings: GeometrySettings, duration: float):
+    """From between a pole 4 m away and the wall 6 m away, 1 m above the floor and beside the pole as the
+    camera sees it, at the wall straight behind the pole: the trajectory in the scene built with ``settings``."""
     from bouncecomp.config import Ball, PhysicsSettings, Surface
     from bouncecomp.physics import Launch, simulate
 
-    z = _wall_and_pole(small_K, wall=6.0, pole=4.0)
+    z = _wall_and_pole(K, wall=6.0, pole=4.0)
     ball = Ball(name="test", radius=0.033, mass=0.057, restitution=0.75, drag_coefficient=0.0)
-    # From between the pole and the wall, 1 m above the floor and beside the pole as the camera sees it,
-    # at the wall straight behind the pole.
     start = np.array([0.73, 0.5, 5.0])
     aim = np.array([0.0, 0.5, 6.0]) - start
     launch = Launch(start, 4.0 * aim / np.linalg.norm(aim), np.zeros(3))
-    far = {}
-    for fill in (True, False):
-        geo = scene_geometry(z, np.ones_like(z, bool), small_K, GeometrySettings(fill_behind=fill),
-                             CameraSettings())
-        traj, _ = simulate(geo, ball, Surface(name="rigid"), launch, PhysicsSettings(duration=1.0))
-        far[fill] = traj.position[:, 2].max()
+    geo = scene_geometry(z, np.ones_like(z, bool), K, settings, CameraSettings())
+    return simulate(geo, ball, Surface(name="rigid"), launch, PhysicsSettings(duration=duration))[0]
+
+
+def test_a_ball_thrown_behind_a_pole_bounces_off_the_wall_instead_of_leaving_through_it(small_K):
+    far = {fill: _throw_past_the_pole(small_K, GeometrySettings(fill_behind=fill), 1.0).position[:, 2].max()
+           for fill in (True, False)}
     assert far[True] < 6.0
     assert far[False] > 6.5
 
@@ -252,25 +253,12 @@ def test_a_solid_box_before_a_wall_is_closed_to_its_wall_and_the_camera_sees_the
 
 
 def test_a_ball_thrown_past_a_solid_pole_at_the_wall_behind_it_bounces_off_the_poles_side(small_K):
-    from bouncecomp.config import Ball, PhysicsSettings, Surface
-    from bouncecomp.physics import Launch, simulate
-
-    z = _wall_and_pole(small_K, wall=6.0, pole=4.0)
-    ball = Ball(name="test", radius=0.033, mass=0.057, restitution=0.75, drag_coefficient=0.0)
-    # As in the throw behind the pole above: beside the pole, between it and the wall, at the wall
-    # straight behind it; now the pole stands solid back to the wall, so its side turns the ball back.
-    start = np.array([0.73, 0.5, 5.0])
-    aim = np.array([0.0, 0.5, 6.0]) - start
-    launch = Launch(start, 4.0 * aim / np.linalg.norm(aim), np.zeros(3))
-    reach = {}
-    for solid in (True, False):
-        geo = scene_geometry(z, np.ones_like(z, bool), small_K, GeometrySettings(solid_depth=100.0 if solid else 0.0),
-                             CameraSettings())
-        traj, _ = simulate(geo, ball, Surface(name="rigid"), launch, PhysicsSettings(duration=0.3))
-        reach[solid] = np.abs(traj.position[:, 0]).min()
-    pole_side = 2 * 4.0 * (171 - 160) / (2 * small_K.fx)  # the pole's half width in metres, at 4 m
-    assert reach[False] < 0.05
-    assert reach[True] > 0.5 * pole_side
+    # The throw above; now the pole stands solid back to the wall, so its side turns the ball back.
+    reach = {d: np.abs(_throw_past_the_pole(small_K, GeometrySettings(solid_depth=d), 0.3).position[:, 0]).min()
+             for d in (0.0, 100.0)}
+    pole_half_width = 4.0 * (171 - 150) / 2 / small_K.fx  # metres, at 4 m
+    assert reach[0.0] < 0.05
+    assert reach[100.0] > 0.5 * pole_half_width
 
 
 def test_a_continued_state_behind_a_pole_stays_where_it_is_and_a_picked_start_there_is_brought_forward(small_K):
