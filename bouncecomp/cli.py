@@ -480,6 +480,9 @@ def train_resim_cmd(
         if ensemble_into is not None:  # refused now, not after the training
             from .training.resim import check_ensemble_member
 
+            if ensemble_into.resolve() == models.resolve():
+                raise InputError("--out must be another folder than --ensemble-into (the run would overwrite the "
+                                 "ensemble's own networks)", path=ensemble_into)
             check_ensemble_member(ensemble_into, net, seed)
         result = train_from_dataset(data, work_dir=work, out=models, settings=settings, command=command,
                                     on_epoch=report, scene=scene)

@@ -104,6 +104,10 @@ def test_another_seed_joins_the_ensemble_and_a_shot_averages_it(tiny_world, tmp_
         r = CliRunner().invoke(app, args + extra + ["--work", str(tmp_path / "w" / extra[1]),
                                                     "--out", str(tmp_path / "o" / extra[1])])
         assert r.exit_code == 2 and "Traceback" not in r.output and str(ens) in r.output.replace("\n", "")
+    before = {f.name: f.read_bytes() for f in ens.iterdir()}
+    r = CliRunner().invoke(app, args + ["--seed", "7", "--work", str(tmp_path / "w7"), "--out", str(ens)])
+    assert r.exit_code == 2 and "--out" in r.output and "Traceback" not in r.output
+    assert {f.name: f.read_bytes() for f in ens.iterdir()} == before  # nothing of the ensemble overwritten
     assert weights.read_card("resim", ens) == card
     resimulate.load_models.cache_clear()
     try:
