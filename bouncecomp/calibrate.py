@@ -58,6 +58,12 @@ FOCAL_MAX_REL_SIGMA = 0.015
 """The focal length from the lines is used only when its relative standard error is below this. On the
 real NYU frames the refit claimed 2.1% and 2.7% where it missed by 35% and 92% (and 1.3% where it was
 within 5%); on box rooms it claims 0.2-1.3% and is within 2%. The bar lets only the clear cases pass."""
+BAR_STD = 3.0
+"""A row or column at the photo's edge whose grey levels vary by at most this (standard deviation, 0-255;
+JPEG's noise on a flat bar is 1-2.5), and whose mean is within BAR_STD of the edge's, can belong to a bar
+or a frame (letterbox, pillarbox, a print's border, a registration's margin): not the scene."""
+BAR_MARGIN = 2
+"""Pixels (of the analysed copy) left out inside a bar as well, where JPEG rings along the bar's edge."""
 HYPOTHESES = 400
 MIN_AGREEING = 20
 """Segments agreeing with the frame for full confidence (fewer scale it down)."""
@@ -135,14 +141,49 @@ def detect_segments(rgb: np.ndarray) -> np.ndarray:
         if s < 1.0 else gray
     if min(small.shape) < 8:
         return np.zeros((0, 4), np.float32)
-    found = cv2.createLineSegmentDetector(cv2.LSD_REFINE_STD).detect(small)[0]
+    # The edge of a bar or frame is a long straight line square to the image, which would count as a
+    # room's vertical or horizontal and pull the camera level: the segments are found inside them only.
+    top, bottom, left, right = content_box(small)
+    inside = np.ascontiguousarray(small[top:bottom, left:right])
+    found = cv2.createLineSegmentDetector(cv2.LSD_REFINE_STD).detect(inside)[0]
     if found is None:
         return np.zeros((0, 4), np.float32)
-    seg = found.reshape(-1, 4).astype(np.float64)
+    seg = found.reshape(-1, 4).astype(np.float64) + [left, top, left, top]
     length = np.hypot(seg[:, 2] - seg[:, 0], seg[:, 3] - seg[:, 1])
     seg = seg[length >= MIN_SEGMENT_FRACTION * math.hypot(*small.shape)]
     # Back to the full image's pixel centres (scaling about the pixel-area corner).
     return ((seg + 0.5) / s - 0.5).astype(np.float32)
+
+
+def content_box(gray: np.ndarray) -> tuple[int, int, int, int]:
+    """(H, W) uint8 -> (top, bottom, left, right): the rows [top, bottom) and columns [left, right) inside
+    any uniform bars or frame at the image's edges (``BAR_STD``, at least two lines thick and ending in a
+    step to the picture along half its length or more), less ``BAR_MARGIN``; the whole image when there
+    is none, or when the bars would leave less than half of it (a flat image is not a bar)."""
+    g = gray.astype(np.float32)
+    H, W = g.shape
+
+    def band(lines: np.ndarray) -> int:  # (n, m) rows from the edge inwards -> the bar's thickness
+        std, mean = lines.std(axis=1), lines.mean(axis=1)
+        uniform = (std <= BAR_STD) & (np.abs(mean - mean[0]) <= BAR_STD)
+        if uniform.all() or not uniform[:2].all():
+            return 0
+        n = int(np.argmin(uniform))
+        # A bar ends in a step along most of its length (measured past the ringing of its edge); a flat
+        # wall at the photo's edge fades into the picture.
+        step = np.mean(np.abs(lines[min(n + BAR_MARGIN, len(lines) - 1)] - mean[0]) > 4 * BAR_STD)
+        return n + BAR_MARGIN if step >= 0.5 else 0
+
+    top, bottom, left, right = 0, H, 0, W
+    for _ in range(3):  # a frame inside bars, or a margin inside a frame
+        inner = g[top:bottom, left:right]
+        box = (top + band(inner), bottom - band(inner[::-1]), left + band(inner.T), right - band(inner.T[::-1]))
+        if box == (top, bottom, left, right):
+            break
+        top, bottom, left, right = box
+    if bottom - top < H / 2 or right - left < W / 2:
+        return 0, H, 0, W
+    return top, bottom, left, right
 
 
 def _plane_normals(seg: np.ndarray, cx: float, cy: float, f: float) -> np.ndarray:

@@ -334,3 +334,46 @@ def test_a_noise_free_floor_in_two_exact_steps_is_held_upright_without_failing()
                          upright=Upright(down, 1.0), measured=False)
     assert geo.gravity_source == "lines" and _angle(geo.floor.normal, -down) < 1e-6
     assert 1.238 <= geo.floor.offset <= 1.25 + 1e-3
+
+
+def _bordered(rgb, kind):
+    H, W = rgb.shape[:2]
+    if kind == "pillarbox":  # a 4:3 picture in a wider frame
+        bar = np.zeros((H, W // 8, 3), np.uint8)
+        return np.concatenate([bar, rgb, bar], 1)
+    if kind == "letterbox":
+        bar = np.zeros((H // 8, W, 3), np.uint8)
+        return np.concatenate([bar, rgb, bar], 0)
+    return np.pad(rgb, ((10, 10), (10, 10), (0, 0)), constant_values=250)  # a print's white border
+
+
+def test_the_bars_and_frame_the_picture_sits_in_are_found_and_nothing_else():
+    from bouncecomp.calibrate import BAR_MARGIN, content_box
+
+    rng = np.random.default_rng(0)
+    pic = rng.integers(0, 256, (100, 120)).astype(np.uint8)
+    framed = np.pad(pic, ((7, 3), (12, 0)), constant_values=16)
+    assert content_box(framed) == (7 + BAR_MARGIN, 107 - BAR_MARGIN, 12 + BAR_MARGIN, 132)
+    assert content_box(pic) == (0, 100, 0, 120)
+    # A flat image, or one whose flat part is most of it, is no bar.
+    assert content_box(np.full((50, 60), 90, np.uint8)) == (0, 50, 0, 60)
+    assert content_box(np.pad(pic[:20], ((0, 80), (0, 0)), constant_values=0)) == (0, 100, 0, 120)
+    # A single uniform row at the edge is not a bar (a rendered scene's last row can be flat).
+    assert content_box(np.pad(pic, ((1, 0), (0, 0)), constant_values=0)) == (0, 101, 0, 120)
+    # A flat wall at the photo's edge that the picture's things only begin to cut is no bar either.
+    wall = np.full((100, 120), 120, np.uint8)
+    wall[:30, 20:] = pic[:30, 20:]
+    assert content_box(wall) == (0, 100, 0, 120)
+    # A print's white margin inside black bars: both are found.
+    nested = np.pad(np.pad(pic, 5, constant_values=250), ((0, 0), (15, 15)), constant_values=0)
+    assert content_box(nested) == (5 + BAR_MARGIN, 105 - BAR_MARGIN, 20 + BAR_MARGIN, 140 - BAR_MARGIN)
+
+
+@pytest.mark.parametrize("kind", ["pillarbox", "letterbox", "frame"])
+def test_a_box_room_in_bars_or_a_frame_gives_back_its_pitch_and_roll(kind):
+    # A room whose lines are few enough for the bars' edges to have tilted it by 3-37 degrees.
+    pitch, roll = 18.0, 8.0
+    v = render_box_room(26, fov_deg=60.0, pitch=pitch, roll=roll)
+    c = calibrate(_bordered(v.rgb, kind), v.intrinsics.fx)  # the same lens: the bars add pixels, not view
+    assert c.usable
+    assert abs(c.pitch - pitch) < 1.0 and abs(c.roll - roll) < 1.0
