@@ -431,6 +431,7 @@ def train_resim_cmd(
     hidden: Annotated[Optional[int], typer.Option(help="Width of every MLP layer of G, H, D and the baselines. Default: the shipped networks' width.")] = None,
     layers: Annotated[Optional[int], typer.Option(help="Layers per MLP. Default: the shipped networks' count.")] = None,
     g_sees_start: Annotated[Optional[bool], typer.Option("--g-sees-start/--g-shape-only", help="Whether G reads where the throw starts beside the trajectory's shape (the paper's G reads the shape only). Default: as the shipped networks.")] = None,
+    reads_image: Annotated[bool, typer.Option("--image/--no-image", help="Whether G and H read the image's encoding (the paper's; --no-image trains them on zeros in its place, an ablation).")] = True,
     seed: Annotated[int, typer.Option(help="Seed of the networks' initial weights, the batches and G's noise.")] = 0,
     device: Annotated[str, typer.Option(help="auto (CUDA when present), cpu or cuda.")] = "auto",
     work: Annotated[Path, typer.Option(help="Checkpoint, CSV log and plots; re-running resumes from here.")] = Path("runs/resim"),
@@ -457,7 +458,7 @@ def train_resim_cmd(
             raise InputError(f"--hidden and --layers must be at least 1, got {hidden} and {layers}")
         if g_sees_start is None:
             g_sees_start = ResimConfig.g_sees_start
-        net = ResimConfig(hidden=hidden, layers=layers, g_sees_start=g_sees_start)
+        net = ResimConfig(hidden=hidden, layers=layers, g_sees_start=g_sees_start, reads_image=reads_image)
         settings = ResimTrainSettings(epochs=epochs, batch_size=batch_size, lr=lr, device=device, baselines=baselines,
                                       keep=keep, energy_weight=energy_weight, net=net, seed=seed)
         command = " ".join(["bouncecomp", "train", "resim", *[a for d in data for a in ("--data", str(d))],
@@ -470,6 +471,7 @@ def train_resim_cmd(
                            + (["--layers", str(layers)] if layers != ResimConfig.layers else [])
                            + (["--g-sees-start" if g_sees_start else "--g-shape-only"]
                               if g_sees_start != ResimConfig.g_sees_start else [])
+                           + ([] if reads_image else ["--no-image"])
                            + (["--seed", str(seed)] if seed else []))
 
         def report(r: dict) -> None:

@@ -82,6 +82,34 @@ def test_train_resim_sizes_the_networks_as_asked_and_the_card_says_so(tiny_world
     assert r.exit_code == 2 and "--hidden" in r.output and "Traceback" not in r.output
 
 
+def test_networks_trained_without_the_image_never_read_it(tiny_world, tmp_path):
+    from bouncecomp import weights
+    from bouncecomp.resim import resimulate
+    from bouncecomp.resim.nets import T
+
+    out = tmp_path / "models"
+    r = CliRunner().invoke(app, ["train", "resim", "--data", str(tiny_world["data"]), "--work", str(tmp_path / "w"),
+                                 "--out", str(out), "--epochs", "2", "--batch-size", "4", "--no-image"])
+    assert r.exit_code == 0, r.output
+    card = weights.read_card("resim", out)
+    assert card["config"]["reads_image"] is False and "--no-image" in card["reproduce"]
+    rng = np.random.default_rng(0)
+    x = np.cumsum(rng.normal(0, 0.05, (T, 3)), 0) + [0.1, 0.3, 2.5]
+    z = np.abs(rng.normal(3, 1, (30, 40))).astype(np.float32) + 0.5
+    ok = np.ones(z.shape, bool)
+    resimulate.load_models.cache_clear()
+    try:
+        blind, seeing = resimulate.load_models(str(out)), resimulate.load_models(str(tiny_world["models"]))
+        a, b = (rng.normal(size=32).astype(np.float32) for _ in range(2))
+        np.testing.assert_array_equal(resimulate.update_trajectory(blind, a, x, 0.2),
+                                      resimulate.update_trajectory(blind, b, x, 0.2))
+        assert resimulate.correct_depth_range(blind, a, z, ok, x) == resimulate.correct_depth_range(blind, b, z, ok, x)
+        assert not np.allclose(resimulate.update_trajectory(seeing, a, x, 0.2),
+                               resimulate.update_trajectory(seeing, b, x, 0.2))
+    finally:
+        resimulate.load_models.cache_clear()
+
+
 def test_another_seed_joins_the_ensemble_and_a_shot_averages_it(tiny_world, tmp_path):
     import shutil
 

@@ -54,6 +54,9 @@ class ResimConfig:
     g_sees_start: bool = False
     """G reads where the throw starts (the first state, camera metres) beside its shape, as H, D and the
     regressions do. The paper's G and the shipped one read the shape only (tried: models/README.md)."""
+    reads_image: bool = True
+    """G and H read the image's encoding, as in the paper. False trains and runs them on zeros in its
+    place: an ablation of what the image adds (models/README.md)."""
 
     def to_dict(self) -> dict:
         return asdict(self)

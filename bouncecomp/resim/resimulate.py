@@ -84,13 +84,19 @@ def network_states(traj: Trajectory) -> np.ndarray:
 def correct_depth_range(models: ResimModels, encoding: np.ndarray, z0: np.ndarray, valid: np.ndarray,
                         x0: np.ndarray) -> tuple[float, float]:
     """H(I, Z0, G(I, X0) at z = 0) -> (Z_min, Z_max) in metres."""
+    encoding = _as_read(models, encoding)
     g = models.G(encoding, x0, 0.0)
     return models.H(encoding, infer.depth_statistics(z0[valid]), g)
 
 
 def update_trajectory(models: ResimModels, encoding: np.ndarray, x: np.ndarray, z: float) -> np.ndarray:
     """G_z(I, X): (T, 3) -> (T, 3)."""
-    return models.G(encoding, x, float(z)).astype(np.float64)
+    return models.G(_as_read(models, encoding), x, float(z)).astype(np.float64)
+
+
+def _as_read(models: ResimModels, encoding: np.ndarray) -> np.ndarray:
+    """The image encoding as the networks were trained to read it: zeros for networks trained without it."""
+    return encoding if models.config.reads_image else np.zeros_like(encoding)
 
 
 def energy_excess_of(x: np.ndarray, gravity: np.ndarray, launch: Optional[Launch] = None,

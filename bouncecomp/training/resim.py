@@ -322,6 +322,8 @@ def train_from_dataset(folders, *, work_dir: str | Path, out: str | Path,
     folders = list(folders) if isinstance(folders, (list, tuple)) else [folders]
     t0 = time.time()
     tr, va = resim_split(folders, "train", scene), resim_split(folders, "val", scene)
+    if not settings.net.reads_image:  # the ablation: G and H learn with zeros where the image's encoding was
+        tr, va = replace(tr, image=np.zeros_like(tr.image)), replace(va, image=np.zeros_like(va.image))
     cfg = settings.net
     if tr.image.shape[1] != cfg.image_size:
         settings = replace(settings, net=replace(cfg, image_size=int(tr.image.shape[1])))
