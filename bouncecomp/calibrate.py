@@ -178,11 +178,11 @@ def content_box(gray: np.ndarray) -> tuple[int, int, int, int]:
     for _ in range(3):  # a frame inside bars, or a margin inside a frame
         inner = g[top:bottom, left:right]
         box = (top + band(inner), bottom - band(inner[::-1]), left + band(inner.T), right - band(inner.T[::-1]))
+        if box[1] - box[0] < H / 2 or box[3] - box[2] < W / 2:
+            return 0, H, 0, W
         if box == (top, bottom, left, right):
             break
         top, bottom, left, right = box
-    if bottom - top < H / 2 or right - left < W / 2:
-        return 0, H, 0, W
     return top, bottom, left, right
 
 

@@ -364,6 +364,14 @@ def test_the_bars_and_frame_the_picture_sits_in_are_found_and_nothing_else():
     wall = np.full((100, 120), 120, np.uint8)
     wall[:30, 20:] = pic[:30, 20:]
     assert content_box(wall) == (0, 100, 0, 120)
+    # A flat image but for its last rows or columns: no bar, and no warning from an empty band.
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        for edge in (np.pad(pic[-3:], ((97, 0), (0, 0)), constant_values=60),
+                     np.pad(pic[:, :1], ((0, 0), (119, 0)), constant_values=60)):
+            assert content_box(edge) == (0, 100, 0, 120)
     # A print's white margin inside black bars: both are found.
     nested = np.pad(np.pad(pic, 5, constant_values=250), ((0, 0), (15, 15)), constant_values=0)
     assert content_box(nested) == (5 + BAR_MARGIN, 105 - BAR_MARGIN, 20 + BAR_MARGIN, 140 - BAR_MARGIN)
