@@ -32,8 +32,8 @@ sys.path.insert(0, str(REPO))
 SCENES = ("learned depth", "true depth, lines' up", "true depth, true up")
 SHIPPED = "shipped"
 CHUNK = 20
-N_BOOT = 2000
 """Clips per worker process (about 15 MB of pybullet's memory per scene it builds, six scenes a clip)."""
+N_BOOT = 2000
 
 
 def parse_variant(text: str) -> dict:

@@ -480,7 +480,7 @@ def train_resim_cmd(
                           f" (uncorrected {r['val_x0_l2']:.4f})  H {r['h_loss']:.4f}  {r['seconds']:.2f} s")
 
         if ensemble_into is not None:  # refused now, not after the training
-            from .training.resim import check_ensemble_member
+            from .training.resim import add_ensemble_member, check_ensemble_member
 
             if ensemble_into.resolve() == models.resolve():
                 raise InputError("--out must be another folder than --ensemble-into (the run would overwrite the "
@@ -489,8 +489,6 @@ def train_resim_cmd(
         result = train_from_dataset(data, work_dir=work, out=models, settings=settings, command=command,
                                     on_epoch=report, scene=scene)
         if ensemble_into is not None:
-            from .training.resim import add_ensemble_member
-
             members = add_ensemble_member(ensemble_into, models)["ensemble"]["members"]
             err.print(f"added to the ensemble in {ensemble_into}: {len(members) + 1} runs")
     err.print("[bold green]done[/] " + ", ".join(result["paths"]))
