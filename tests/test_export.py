@@ -240,6 +240,31 @@ def test_preview_gif_of_a_big_fast_shot_is_downscaled_and_decimated(tmp_path):
     assert _count_frames("-i", str(tmp_path / "p.gif")) == 3
 
 
+@pytest.mark.parametrize("width,height", [(1280, 720), (1920, 1080), (1000, 750), (721, 405), (1279, 719),
+                                          (800, 1200), (320, 180)])
+def test_the_preview_gif_downscales_only_the_rows_a_frame_was_drawn_in(tmp_path, width, height):
+    """Told the rows outside which a frame is the plate, PreviewGif downscales a slab around them and
+    takes the rest from the downscaled plate: every kept frame must be the bytes INTER_AREA gives for the
+    whole frame (sizes whose ratio reduces to small slabs, a prime height, a portrait, and no downscale)."""
+    import cv2
+
+    from bouncecomp.export import PreviewGif
+
+    rng = np.random.default_rng(width + height)
+    plate = rng.integers(0, 256, (height, width, 3), dtype=np.uint8)
+    gif = PreviewGif(tmp_path / "p.gif", width, height, 10.0, background=plate)
+    expected = []
+    for i, (a, b) in enumerate([(0, 0), (0, 1), (height - 1, height), (height // 3, height // 3 + 37),
+                                (5, height), (0, height)]):
+        f = plate.copy()
+        f[a:b] = rng.integers(0, 256, (b - a, width, 3), dtype=np.uint8)
+        gif.send(i, f, (a, b))
+        expected.append(f if gif.size == (width, height) else cv2.resize(f, gif.size, interpolation=cv2.INTER_AREA))
+    gif._drain()
+    assert gif._raw_path.read_bytes() == b"".join(e.tobytes() for e in expected)
+    gif.abort()
+
+
 def test_the_preview_gif_is_the_bytes_of_a_palette_made_in_a_run_of_its_own(tmp_path):
     """PreviewGif makes its palette and maps the frames onto it in one ffmpeg run; it must give the
     file that two runs (palette first, then paletteuse) give."""

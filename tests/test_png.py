@@ -122,6 +122,44 @@ def test_the_bytes_depend_on_the_frame_and_background_alone():
     assert out == first
 
 
+def test_a_background_seen_before_in_the_process_is_not_compressed_again(monkeypatch):
+    """The next shot on the same plate takes the plate's bands from the last one: the same bytes, no
+    band compressed at the background's level. An equal background is found by its rows in full: one
+    changed pixel, or the first array changed in place since, is compressed anew."""
+    from bouncecomp.export import png
+
+    monkeypatch.setattr(png, "_KEPT", [])
+    levels = []
+    band = png._band
+
+    def counted(rows, bpp, level):
+        levels.append(level)
+        return band(rows, bpp, level)
+
+    monkeypatch.setattr(png, "_band", counted)
+    rng = np.random.default_rng(11)
+    background = _image(rng, 3 * BAND + 2, 20, 3, np.uint8)
+    frame = background.copy()
+    frame[BAND + 1, 3] ^= 0xFF
+    first = PngSequence(background).encode(frame)
+    assert levels.count(BACKGROUND_LEVEL) == 4
+    levels.clear()
+    assert PngSequence(background.copy()).encode(frame) == first
+    assert levels == [png.FRAME_LEVEL]  # only the frame's own band
+    background[0, 0] ^= 0xFF  # the first plate changed in place: its kept copy is not it any more
+    levels.clear()
+    assert PngSequence(background).encode(background) == encode_png(background, BACKGROUND_LEVEL)
+    assert levels.count(BACKGROUND_LEVEL) == 4 + 4  # the new plate's bands, then encode_png's own
+    # A gray background of the same bytes is another image (another filter step): not taken for it.
+    gray = np.ascontiguousarray(background.reshape(background.shape[0], -1))
+    assert PngSequence(gray).encode(gray) == encode_png(gray, BACKGROUND_LEVEL)
+    # Backgrounds over KEEP_BYTES are compressed again each time, and not held.
+    monkeypatch.setattr(png, "KEEP_BYTES", 100)
+    monkeypatch.setattr(png, "_KEPT", [])
+    PngSequence(background).encode(background)
+    assert png._KEPT == []
+
+
 def test_the_rows_a_frame_was_drawn_in_give_the_same_bytes_as_comparing_every_band():
     """``changed``: the bands wholly outside the rows a frame was drawn in are the background's, uncompared;
     the file is the same bytes as when every band is compared, wherever the rows start and end."""

@@ -395,10 +395,18 @@ class PreviewGif:
     PENDING = 4
     """Frames at most waiting for the thread (memory: four 4K frames are 100 MB)."""
 
-    def __init__(self, path: Path, width: int, height: int, fps: float):
+    def __init__(self, path: Path, width: int, height: int, fps: float, background: np.ndarray | None = None):
         self.path = Path(path)
         scale = min(1.0, PREVIEW_MAX_SIDE / max(width, height))
         self.size = (max(2, round(width * scale)), max(2, round(height * scale)))
+        # A frame that is ``background`` (the plate) outside some rows is downscaled in a slab of
+        # ``_slab`` (source rows, GIF rows) around those rows, the rest taken from the downscaled plate:
+        # INTER_AREA maps every run of that many source rows onto that many rows of its own, so the slab
+        # gives the rows the whole frame would (``tests/test_export.py``). None: whole frames.
+        g = math.gcd(height, self.size[1])
+        self._slab = (height // g, self.size[1] // g) if background is not None else None
+        self._background = background
+        self._small_background = None
         self.step = max(1, math.ceil(fps / PREVIEW_MAX_FPS - 1e-9))
         self.fps = fps / self.step
         self._raw_path = self.path.with_name(f".{self.path.name}.rgb")
@@ -409,19 +417,32 @@ class PreviewGif:
         self._finished = False
         self._pipe: FFmpegPipe | None = None
 
-    def send(self, index: int, rgb: np.ndarray) -> None:
-        """Offer frame ``index`` (H, W, 3) uint8; only every ``step``-th is kept."""
+    def send(self, index: int, rgb: np.ndarray, rows: tuple[int, int] | None = None) -> None:
+        """Offer frame ``index`` (H, W, 3) uint8; only every ``step``-th is kept. ``rows`` (first, end): the
+        rows outside which the frame is known to equal the background given at construction (None: any)."""
         if index % self.step:
             return
-        self._pending.append(self._thread.submit(self._keep, rgb))
+        self._pending.append(self._thread.submit(self._keep, rgb, rows))
         while len(self._pending) > self.PENDING:
             self._pending.popleft().result()
         self._count += 1
 
-    def _keep(self, rgb: np.ndarray) -> None:
+    def _keep(self, rgb: np.ndarray, rows: tuple[int, int] | None = None) -> None:
         import cv2
 
-        small = rgb if rgb.shape[1::-1] == self.size else cv2.resize(rgb, self.size, interpolation=cv2.INTER_AREA)
+        if rgb.shape[1::-1] == self.size:
+            small = rgb
+        elif rows is None or self._slab is None:
+            small = cv2.resize(rgb, self.size, interpolation=cv2.INTER_AREA)
+        else:
+            p, q = self._slab
+            a, b = rows[0] // p * p, min(-(-rows[1] // p) * p, len(rgb))
+            if self._small_background is None:
+                self._small_background = cv2.resize(self._background, self.size, interpolation=cv2.INTER_AREA)
+            small = self._small_background.copy()
+            if a < b:
+                small[a // p * q:b // p * q] = cv2.resize(rgb[a:b], (self.size[0], (b - a) // p * q),
+                                                          interpolation=cv2.INTER_AREA)
         self._raw.write(np.ascontiguousarray(small).data)
 
     def _drain(self) -> None:
@@ -663,7 +684,7 @@ def _write_frames(shot, tmp: Path, stem: str, frames: Iterable[int], n: int) -> 
                  "pix_fmt": "yuv444p10le", "frame_count": n, "fps": ex.fps, **matte},
             ]
         if ex.gif:
-            gif = PreviewGif(tmp / f"{stem}_preview.gif", W, H, ex.fps)
+            gif = PreviewGif(tmp / f"{stem}_preview.gif", W, H, ex.fps, background=shot.photo.rgb)
             pipes.append(gif)
 
         from ..render import ShadowCrop
@@ -674,14 +695,14 @@ def _write_frames(shot, tmp: Path, stem: str, frames: Iterable[int], n: int) -> 
             drawn_shadow = shadow if shadow is not None else ShadowCrop.empty()
             if ex.frames or video or gif:
                 comp = shot.comp_frame(i)  # composited once, for the sequence, the video and the GIF
+                # The rows the ball and shadow were drawn in: outside them the frame is the plate.
+                drawn = _rows_of(ball.window.union(drawn_shadow.window), W, H)
                 if ex.frames:
-                    # The rows the ball and shadow were drawn in: outside them the frame is the plate.
-                    files.submit(comp_png.write, tmp / "comp" / frame_name(stem, "", number), comp,
-                                 _rows_of(ball.window.union(drawn_shadow.window), W, H))
+                    files.submit(comp_png.write, tmp / "comp" / frame_name(stem, "", number), comp, drawn)
                 if video:
                     video.send(comp)
                 if gif:
-                    gif.send(i, comp)
+                    gif.send(i, comp, drawn)
                 del comp
             if ex.frames:
                 # The passes' PNGs from the crops alone: outside its window a frame is its sequence's

@@ -1,4 +1,4 @@
-"""PNG frames of a sequence that share a background: what equals it is compressed once per shot.
+"""PNG frames of a sequence that share a background: what equals it is compressed once (a process keeps a few).
 
 A frame of the composite is the plate wherever the ball and its shadow are not,
 and a frame of the ball or shadow pass is empty there. So the image is cut into
@@ -98,13 +98,43 @@ def encode_png(image: np.ndarray, level: int = BACKGROUND_LEVEL) -> bytes:
     return _png(_header(np.asarray(image)), [_band(rows[y:y + BAND], bpp, level) for y in range(0, len(rows), BAND)])
 
 
+KEEP_BYTES = 8 << 20
+"""Backgrounds of at most this many bytes (a 1920x1080 RGB plate is 6.2 MB) keep their compressed bands
+for the process's next sequences (``_kept_bands``); a 4K plate (25 MB) is compressed again."""
+_KEPT: list = []
+"""The last few backgrounds' (rows, bytes per pixel, bands), newest first; their rows are copies."""
+_KEPT_COUNT = 3
+"""One per pass of a shot (the plate, the empty ball, the unshadowed matte)."""
+_KEPT_LOCK = threading.Lock()
+
+
+def _kept_bands(rows: np.ndarray, bpp: int) -> list:
+    """The compressed bands of a background of these ``rows``: those of a background with equal rows seen
+    before in this process (the next throw on the same photo in ``place``, a batch of throws), else
+    compressed now. The bands depend on the rows and the bytes per pixel alone, so kept bands are the
+    bytes compressing them again would give; a kept background is compared with the new one in full,
+    never by a digest."""
+    with _KEPT_LOCK:
+        for k, (kept, kept_bpp, bands) in enumerate(_KEPT):
+            if kept_bpp == bpp and kept.shape == rows.shape and np.array_equal(kept, rows):
+                _KEPT.insert(0, _KEPT.pop(k))
+                return bands
+    bands = [_band(rows[y:y + BAND], bpp, BACKGROUND_LEVEL) for y in range(0, len(rows), BAND)]
+    if rows.nbytes <= KEEP_BYTES:
+        with _KEPT_LOCK:
+            _KEPT.insert(0, (rows.copy(), bpp, bands))
+            del _KEPT[_KEPT_COUNT:]
+    return bands
+
+
 class PngSequence:
     """Encodes the frames of one pass: each frame's bands that equal ``background`` cost nothing.
 
     background: the frame with nothing on it (the plate for the composite; zeros
     for the ball; 1 for the shadow matte), in the shape and dtype of every frame.
     Its bands are compressed on the first ``encode`` (on a writer thread, while
-    the next frame renders). Thread-safe.
+    the next frame renders), or taken from an equal background's earlier in the
+    process (``_kept_bands``). Thread-safe.
     """
 
     def __init__(self, background: np.ndarray):
@@ -117,8 +147,7 @@ class PngSequence:
     def _background_bands(self) -> list:
         with self._lock:
             if self._bands is None:
-                self._bands = [_band(self._rows[y:y + BAND], self._bpp, BACKGROUND_LEVEL)
-                               for y in range(0, len(self._rows), BAND)]
+                self._bands = _kept_bands(self._rows, self._bpp)
             return self._bands
 
     def encode(self, image: np.ndarray, changed: tuple[int, int] | None = None) -> bytes:
