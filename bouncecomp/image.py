@@ -596,9 +596,10 @@ def working_copy(rgb: np.ndarray, max_side: int = 4096) -> tuple[np.ndarray, flo
     if long_side <= max_side:
         return rgb, 1.0
     scale = max_side / long_side
-    # The long side lands on max_side exactly; the short side is rounded, never 0.
-    new_w = max_side if w == long_side else max(1, round(w * scale))
-    new_h = max_side if h == long_side else max(1, round(h * scale))
+    # The long side lands on max_side exactly; the short side is rounded, and keeps the 2 pixels every
+    # stage needs (a 3000x2 strip at 1920 would be 1 pixel tall).
+    new_w = max_side if w == long_side else max(min(2, w), round(w * scale))
+    new_h = max_side if h == long_side else max(min(2, h), round(h * scale))
     small = cv2.resize(np.ascontiguousarray(rgb), (new_w, new_h), interpolation=cv2.INTER_AREA)
     return small, scale
 

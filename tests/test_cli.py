@@ -39,6 +39,18 @@ def _outputs(root: Path) -> list[str]:
     return sorted(p.name for p in root.iterdir()) if root.exists() else []
 
 
+@pytest.mark.parametrize("h,w", [(4, 3000), (2, 3000)])
+def test_a_thin_strip_is_a_shot_or_one_clear_line(tmp_path, h, w):
+    """Strips wider than the processing size: shot with the shipped network, or one line that names the
+    photo (an IndexError from the light rig, and 'a 1920x1 image' without the photo's name, before)."""
+    path = tmp_path / "strip.png"
+    Image.fromarray(np.random.default_rng(w).integers(0, 256, (h, w, 3), dtype=np.uint8)).save(path)
+    r = _run(path, "--out", tmp_path / "out", "--preview", "-q")
+    assert r.exit_code == 0 or (r.exit_code == 1 and r.output.strip().splitlines()[-1].startswith(
+        f"error: {path}")), r.output
+    assert "shot failed" not in r.output and "Traceback" not in r.output
+
+
 def test_render_writes_every_output(photo, tmp_path):
     out = tmp_path / "out"
     r = _run("render", photo, "--out", out, "--ball", "tennis", "--start-depth", "0.8", *FAST)

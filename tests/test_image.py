@@ -564,6 +564,14 @@ def test_working_copy_small_image_untouched():
     assert exact.shape == (4096, 10, 3) and scale == 1.0
 
 
+def test_working_copy_keeps_two_pixels_across_a_strip():
+    """A 3000x2 strip at 1920 would round to 1 pixel tall, which no later stage takes."""
+    small, _ = working_copy(np.zeros((2, 3000, 3), np.uint8), max_side=1920)
+    assert small.shape == (2, 1920, 3)
+    small, _ = working_copy(np.zeros((3000, 3), np.uint8), max_side=1000)
+    assert small.shape == (1000, 2)
+
+
 def test_working_copy_matches_scaled_intrinsics():
     rgb = np.zeros((3000, 5000, 3), np.uint8)
     K = photo_intrinsics(5000, 3000, 26.0, CameraSettings())

@@ -489,6 +489,15 @@ def test_key_light_points_towards_the_bright_region(where):
     np.testing.assert_allclose(np.linalg.norm(rig.key_direction), 1.0)
 
 
+@pytest.mark.parametrize("h,w", [(4, 3000), (3000, 3), (2, 2)])
+def test_a_photo_thinner_than_the_rigs_sampling_step_still_gets_a_rig(h, w):
+    """The rig samples every step-th pixel (8 at 3000 wide) from the middle of the first step: a strip
+    4 pixels tall had no rows left there (an IndexError out of np.percentile before)."""
+    rng = np.random.default_rng(h * w)
+    rig = estimate_rig(rng.integers(0, 256, (h, w, 3), dtype=np.uint8), Intrinsics.from_fov(w, h))
+    assert np.isfinite(rig.key_intensity) and np.isfinite(rig.key_direction).all()
+
+
 def test_flat_photo_falls_back_and_light_flag_sets_the_direction():
     flat = np.full((120, 160, 3), 128, np.uint8)
     assert estimate_rig(flat, Intrinsics.from_fov(160, 120)).source == "default"

@@ -218,7 +218,9 @@ def estimate_rig(rgb: np.ndarray, K, *, light=None, up=None) -> LightRig:
     up = up / np.linalg.norm(up)
     H, W = rgb.shape[:2]
     step = max(1, math.ceil(max(H, W) / 400))
-    small8 = rgb[step // 2::step, step // 2::step]
+    # Every step-th pixel from the middle of the first step; a photo thinner than half a step keeps its
+    # middle row or column (a 4 px strip 3000 wide had no rows left, and no percentile).
+    small8 = rgb[min(step // 2, (H - 1) // 2)::step, min(step // 2, (W - 1) // 2)::step]
     small = decode_srgb8(small8).astype(np.float64)              # (h, w, 3) linear
     lum = small @ LUMA
     clipped = (small8 >= CLIPPED_SRGB).any(axis=-1)
