@@ -75,6 +75,8 @@ METHODS = {
     "learned, traj (G only)": dict(backend="learned", resim="traj"),
     "learned, holes": dict(backend="learned", resim="off", fill_behind=False),
     "learned, full, holes": dict(backend="learned", resim="full", fill_behind=False),
+    "learned, no lines": dict(backend="learned", resim="off", no_lines=True),
+    "learned, full, no lines": dict(backend="learned", resim="full", no_lines=True),
     "learned, true gravity": dict(backend="learned", resim="off", true_gravity=True),
     "learned, full, true gravity": dict(backend="learned", resim="full", true_gravity=True),
     "prior": dict(backend="prior", resim="off"),
@@ -89,7 +91,24 @@ handed to the scene stage as if a network had estimated it (the upright floor, t
 standing-on-the-floor correction all run; the network's scale, which is the true one here). The first
 says how far the throws move when only the floor's fit changes: the noise floor of the L2 column. The
 "true gravity" rows are given the true floor's pitch and roll as a user gives --pitch and --roll: the
-difference to the same row without says what the lines' error costs."""
+difference to the same row without says what the lines' error costs. The "no lines" rows are shots on a
+photo whose lines give nothing (calibration returns an unusable result, as on a photo without straight
+edges), so gravity comes from the depth network's up head (``depth/up.py``); "learned, before" is the
+same photo with calibration turned off, the shot before both the lines and the head."""
+
+
+def _no_lines(rgb, *args, **kwargs):
+    """What calibration gives a photo without usable lines (the "no lines" rows)."""
+    from bouncecomp.calibrate import Calibration
+
+    return Calibration(0.0, 0.0, None, 0.0, np.array([0.0, 1.0, 0.0]), math.inf, math.inf,
+                       note="lines made unusable by the benchmark")
+
+
+def _calibrate(*args, **kwargs):
+    from bouncecomp.calibrate import calibrate
+
+    return calibrate(*args, **kwargs)
 
 
 def _true_as_estimate(settings):
@@ -192,6 +211,8 @@ def run_view(tmp: Path, methods: list[str], throws: list[tuple], name, rgb, gt, 
             pitch, roll = angles_from_down(down)
             cam = replace(cam, pitch=pitch, roll=roll)
         geo_s = GeometrySettings(**{k: m[k] for k in ("scale", "fill_behind") if k in m})
+        import bouncecomp.pipeline as pipeline
+        pipeline.calibrate = _no_lines if m.get("no_lines") else _calibrate
         row = {"l2_3d": [], "landing": []}
         for throw, gt_x, gt_g in refs:
             depth = DepthSettings(backend=m["backend"], path=str(depth_file) if m.get("true") else None)

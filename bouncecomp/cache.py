@@ -158,8 +158,12 @@ def _backend_inputs(name: str, cfg) -> dict:
     """What the depth of backend ``name`` depends on besides the photo and the settings."""
     if name == "learned":
         from .depth.learned import weights_path
+        from .depth.up import head_path
 
-        return {"weights": fingerprint(weights_path()), "threads": _threads()}
+        # The up head sets the camera where the lines give none (pipeline.network_up), so it is in the key too.
+        up = head_path()
+        return {"weights": fingerprint(weights_path()), "up_head": fingerprint(up) if up.is_file() else None,
+                "threads": _threads()}
     if name == "file":  # (no path: the backend says so, with its message, when it is built)
         return {"file": fingerprint(cfg.depth.path) if cfg.depth.path else None}
     if name == "hf":

@@ -127,7 +127,7 @@ def _shot_options(
     focal_px: Annotated[Optional[float], typer.Option(help="Focal length in pixels; overrides EXIF and --fov.")] = None,
     pitch: Annotated[Optional[float], typer.Option(help="Degrees the camera looks down; wins over the photo's lines [default: from the lines, else 0].")] = None,
     roll: Annotated[Optional[float], typer.Option(help="Degrees the camera is turned about its axis, + when the horizon rises to the right [default: from the lines, else 0].")] = None,
-    calibrate: Annotated[Optional[bool], typer.Option("--calibrate/--no-calibrate", help="Read pitch, roll and (without EXIF) focal length from the photo's lines [default: on].")] = None,
+    calibrate: Annotated[Optional[bool], typer.Option("--calibrate/--no-calibrate", help="Read pitch, roll and (without EXIF) focal length from the photo's lines, and where they give none, gravity from the depth network's up head [default: on].")] = None,
     camera_height: Annotated[Optional[float], typer.Option(help="Camera height above the floor in metres: the prior's room, and the scale of estimated depth [default: 1.5 for the prior].")] = None,
     scale: Annotated[Optional[str], typer.Option(help="Metric scale of estimated depth: network, camera-height or blend (their geometric mean) [default: blend; camera-height when --camera-height is given].")] = None,
     start: Annotated[Optional[str], typer.Option(help="Start pixel U,V [default: centre column, 40% down].")] = None,
@@ -493,6 +493,30 @@ def train_resim_cmd(
             err.print(f"added to the ensemble in {ensemble_into}: {len(members) + 1} runs")
     err.print("[bold green]done[/] " + ", ".join(result["paths"]))
     out.print_json(json.dumps(result["card"]["validation"]))
+
+
+@train_app.command("up", help="Train the up head (the camera's down from the depth network's image encoding, for "
+                              "photos whose lines give none); write models/up_head.safetensors and its card.")
+def train_up_cmd(
+    *,
+    data: Annotated[list[Path], typer.Option(help="A ProcRooms folder annotated with `bouncecomp dataset annotate DIR --depth-backend learned`; repeat for several.")],
+    epochs: Annotated[int, typer.Option(help="Passes over the training split.")] = 60,
+    seed: Annotated[int, typer.Option(help="Seed of the first member's initial weights and batches (the others take the next ones).")] = 0,
+    members: Annotated[int, typer.Option(help="Members trained from successive seeds, whose outputs a shot averages.")] = 5,
+    scene: Annotated[str, typer.Option(help="Which annotation's encodings: raw or product (the encodings are the same; the data's annotation must exist).")] = "product",
+    models: Annotated[Path, typer.Option("--out", help="Where the weights and card go.")] = Path("models"),
+) -> None:
+    _setup_logging(False)
+    with _boundary():
+        from .synth.dataset import annotation_name
+        from .training.up import train_up
+
+        annotation_name("learned", scene)
+        command = " ".join(["bouncecomp", "train", "up", *[a for d in data for a in ("--data", str(d))],
+                            "--epochs", str(epochs), "--seed", str(seed), "--members", str(members), "--scene", scene])
+        result = train_up(data, models, epochs=epochs, seed=seed, members=members, scene=scene, command=command)
+    err.print(f"[bold green]done[/] {result['path']}")
+    out.print_json(json.dumps(result["card"]["metrics"]))
 
 
 @app.command("eval", help="The paper's Table 1 on a ProcRooms split (every baseline, ablation and ours, with 95% "

@@ -230,7 +230,8 @@ class CameraSettings:
     """Camera height above the floor in metres: the prior's room (1.5 when None) and, given, the metric
     scale of an estimated depth (the camera is put this high above the fitted floor)."""
     calibrate: bool = True
-    """Read pitch, roll and (without EXIF) the focal length from the photo's lines."""
+    """Read pitch, roll and (without EXIF) the focal length from the photo's lines; where they give none, take
+    gravity from the depth network's up head (``depth/up.py``). False: the depth's own floor decides."""
 
     @property
     def pitch_or_level(self) -> float:

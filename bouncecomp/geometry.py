@@ -77,8 +77,9 @@ class SceneGeometry:
     floor: Optional[Plane]
     """The floor found by RANSAC, or None when gravity came from --pitch."""
     gravity_source: str
-    """"floor" (the depth's floor plane), "lines" (the photo's vanishing points), "user" (--pitch/--roll)
-    or "pitch" (no floor and no lines: the default or given pitch)."""
+    """"floor" (the depth's floor plane), "lines" (the photo's vanishing points), "user" (--pitch/--roll),
+    "network" (the depth network's up head, where the lines give none: ``depth/up.py``) or "pitch" (no
+    floor and no lines: the default or given pitch)."""
     stride: int
     """Grid step in pixels of the processed depth map."""
     depth_z: Optional[np.ndarray] = None
@@ -97,6 +98,7 @@ class Upright:
     confidence: float
     """0-1, as the source rates itself; below USABLE_UPRIGHT the depth decides alone."""
     source: str = "lines"
+    """"lines", "user" or "network" (``depth/up.py``)."""
 
 
 def grid_stride(width: int, height: int, max_triangles: int) -> int:
@@ -338,6 +340,10 @@ def _ransac_threshold(z: np.ndarray) -> float:
     return max(0.02, 0.01 * float(np.median(z)))
 
 
+_WHO = {"lines": "the photo's lines", "user": "--pitch/--roll", "network": "the depth network's up head"}
+"""How a note names each source of an Upright."""
+
+
 def upright_floor(z: np.ndarray, valid: np.ndarray, K: Intrinsics, upright: Upright, *, measured: bool,
                   seed: int = 0, scale: str = "network", camera_height: float = 1.5
                   ) -> tuple[Optional[Plane], Optional[np.ndarray], str, list[str]]:
@@ -385,13 +391,14 @@ def upright_floor(z: np.ndarray, valid: np.ndarray, K: Intrinsics, upright: Upri
     # over a floor the depth only tilts a little; the wide window only when that finds nothing.
     found = find_floor(pts, down, seed=seed) or find_floor(pts, down, seed=seed, max_tilt_deg=UPRIGHT_SEARCH_DEG)
     if found is None:
-        notes.append("gravity from the photo's lines; the depth shows no floor, so it is kept as it is")
+        notes.append(f"gravity from {_WHO.get(upright.source, upright.source)}; the depth shows no floor, so it is "
+                     "kept as it is")
         return None, None, upright.source, notes
     tilt = math.degrees(math.acos(float(np.clip(-found.normal @ down, -1, 1))))
     thr = _ransac_threshold(z[below])
     on = below & (np.abs(z * ray_dot(found.normal) + found.offset) < 2 * thr)
     depth_conf = MEASURED_FLOOR_CONFIDENCE if measured else ESTIMATED_FLOOR_CONFIDENCE
-    who = {"lines": "the photo's lines", "user": "--pitch/--roll"}.get(upright.source, upright.source)
+    who = _WHO.get(upright.source, upright.source)
     if depth_conf > upright.confidence:
         if tilt > AGREE_DEG:
             notes.append(f"the depth's floor is {tilt:.1f} deg from the gravity of {who}; the depth is the more "
@@ -612,6 +619,11 @@ def scene_geometry(z: np.ndarray, valid: np.ndarray, K: Intrinsics, settings: Ge
     if lines:
         floor, z_fixed, source, notes = upright_floor(z, valid, K, upright, measured=measured, seed=seed,
                                                       scale=scale, camera_height=camera_height)
+        if floor is None and upright.source == "network":
+            # The network's down alone is not trusted for gravity (5-8 degrees off on rooms it was not
+            # trained on): without a floor to hold to it, the depth decides, as without it.
+            notes = ["the depth shows no floor near the network's down; the depth's own floor decides"]
+            lines = False
         if z_fixed is not None:
             z_mesh = z_fixed
     verts, faces, stride = grid_mesh(z_mesh, valid, K, settings)

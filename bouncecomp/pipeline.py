@@ -9,6 +9,7 @@ asked), and the scene cache when ``compose(..., cache=True)`` asks for it
 from __future__ import annotations
 
 import logging
+import math
 import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -17,7 +18,7 @@ from typing import Callable, Iterator, Optional
 import numpy as np
 
 from .camera import Intrinsics
-from .calibrate import Calibration, calibrate, down_from_angles
+from .calibrate import Calibration, angles_from_down, calibrate, down_from_angles
 from .config import CameraSettings, ShotConfig
 from .depth import DepthMap, select_backend
 from .errors import InputError
@@ -206,6 +207,32 @@ def resolve_camera(work: np.ndarray, K: Intrinsics, cfg: ShotConfig) -> CameraUs
     return CameraUsed(K, settings, upright, sources, calib, notes)
 
 
+def network_up(camera: CameraUsed, encoding: Optional[np.ndarray], cfg: ShotConfig) -> CameraUsed:
+    """The camera with gravity from the depth network's up head (``depth/up.py``) where nothing better gave
+    it: no --pitch/--roll, the photo's lines not usable, a learned depth pass (``encoding``), the head in
+    the models folder, and calibration not turned off (``--no-calibrate`` keeps the depth's own floor, as
+    before the lines). Otherwise ``camera`` as it is. The geometry holds only a floor the depth shows
+    near the head's down to it (``geometry.scene_geometry``)."""
+    if camera.upright is not None or encoding is None or not cfg.camera.calibrate:
+        return camera
+    from .depth.up import CONFIDENCE, MAX_TILT_DEG, load_head
+
+    head = load_head()
+    if head is None:
+        return camera
+    try:
+        down = head(encoding)
+    except ValueError:
+        return camera
+    if down[1] < math.cos(math.radians(MAX_TILT_DEG)):
+        return camera
+    pitch, roll = angles_from_down(down)
+    note = (f"camera's down from the depth network (the lines give none): pitch {pitch:.1f}, roll {roll:.1f} deg, "
+            f"held only to a floor the depth shows near it")
+    return replace(camera, upright=Upright(down, CONFIDENCE, "network"),
+                   sources={**camera.sources, "pitch": "network", "roll": "network"}, notes=[*camera.notes, note])
+
+
 def _consistent(depth: DepthMap, geo: SceneGeometry) -> DepthMap:
     """The depth map the geometry stage made consistent with its upright floor (occlusion and shadows
     then use the scene the physics bounces in)."""
@@ -365,6 +392,11 @@ def estimate_scene(photo: str | Path | Photo, config: Optional[ShotConfig] = Non
 
     t0 = time.perf_counter()
     raw_depth = depth
+    if not depth.measured:
+        camera = network_up(camera, encoding, cfg)
+        if camera.upright is not upright:
+            upright = camera.upright
+            notes.append(camera.notes[-1])
     geo, depth = build_geometry(raw_depth, Kw, cfg, camera.settings, upright, measured=depth.measured)
     notes += list(geo.notes)
     if geo.gravity_source == "pitch":  # neither lines nor --pitch/--roll (those hold gravity themselves)

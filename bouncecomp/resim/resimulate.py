@@ -411,7 +411,7 @@ def _resimulate(cfg, rgb, Kw, depth, geo, launch, simulated, raw, upright, camer
         z_min, z_max = correct_depth_range(models, encoding, z0.z, z0.valid, x0)
         info["depth_range_m"] = [round(z_min, 3), round(z_max, 3)]
         try:
-            if geo.gravity_source in ("lines", "user"):
+            if geo.gravity_source in ("lines", "user", "network"):
                 # With the floor held upright, the range is applied as a scale, which keeps the scene's
                 # planes planar, and the upright scene of a scaled depth is the shot's scene scaled
                 # (geometry.upright_scale): the same floor, the same pixels on it, the same mesh. It is
