@@ -148,15 +148,19 @@ class CameraUsed:
     settings: CameraSettings
     """cfg.camera with pitch and roll filled in as used (what the depth backends and the geometry see)."""
     upright: Optional[Upright]
-    """Gravity for the geometry from the user's angles or the lines; None: the depth's floor decides."""
+    """Gravity for the geometry from the user's angles, the lines or the up head (``network_up``, where the
+    geometry held a floor to it); None: the depth's floor decides."""
     sources: dict
-    """{"pitch": "user"|"lines"|"default", "roll": ..., "focal": "exif"|"focal-px"|"fov"|"lines"|"default"}."""
+    """{"pitch": "user"|"lines"|"network"|"default", "roll": ..., "focal": "exif"|"focal-px"|"fov"|"lines"|
+    "default"}."""
     calibration: Optional[Calibration]
     notes: list = field(default_factory=list)
 
     def to_dict(self) -> dict:
-        out = {"pitch_deg": round(self.settings.pitch_or_level, 3),
-               "roll_deg": round(0.0 if self.settings.roll is None else self.settings.roll, 3),
+        pitch, roll = self.settings.pitch_or_level, 0.0 if self.settings.roll is None else self.settings.roll
+        if self.sources.get("pitch") == "network":  # the up head's angles (the settings keep the default)
+            pitch, roll = angles_from_down(self.upright.down)
+        out = {"pitch_deg": round(pitch, 3), "roll_deg": round(roll, 3),
                "focal_px": round(self.intrinsics.fx, 3), "sources": dict(self.sources)}
         if self.calibration is not None:
             out["lines"] = self.calibration.to_dict()
@@ -376,7 +380,7 @@ def estimate_scene(photo: str | Path | Photo, config: Optional[ShotConfig] = Non
 
     t0 = time.perf_counter()
     camera = resolve_camera(work, K, cfg)
-    K, upright = camera.intrinsics, camera.upright
+    K = camera.intrinsics
     Kw = K if scale == 1.0 else K.scaled(work.shape[1], work.shape[0])
     notes += camera.notes
     done("calibrate", t0)
@@ -392,12 +396,11 @@ def estimate_scene(photo: str | Path | Photo, config: Optional[ShotConfig] = Non
 
     t0 = time.perf_counter()
     raw_depth = depth
-    if not depth.measured:
-        camera = network_up(camera, encoding, cfg)
-        if camera.upright is not upright:
-            upright = camera.upright
-            notes.append(camera.notes[-1])
-    geo, depth = build_geometry(raw_depth, Kw, cfg, camera.settings, upright, measured=depth.measured)
+    head = camera if depth.measured else network_up(camera, encoding, cfg)
+    geo, depth = build_geometry(raw_depth, Kw, cfg, camera.settings, head.upright, measured=depth.measured)
+    if head is not camera and geo.gravity_source == "network":  # else the depth decided: the camera as it was
+        camera = head
+        notes.append(camera.notes[-1])
     notes += list(geo.notes)
     if geo.gravity_source == "pitch":  # neither lines nor --pitch/--roll (those hold gravity themselves)
         notes.append(f"{NO_FLOOR}: gravity from a level camera (give --pitch if it looks up or down)")

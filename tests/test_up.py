@@ -109,6 +109,10 @@ def test_a_photo_without_usable_lines_takes_gravity_from_the_head(tmp_path, monk
     assert angle_deg(geo.floor.normal, -down) < 1e-6 and angle_deg(geo.gravity, down) < 1e-6
     assert shot.camera.sources["pitch"] == "network" == shot.camera.sources["roll"]
     assert any("down from the depth network" in n for n in shot.notes)
+    from bouncecomp.calibrate import angles_from_down
+
+    pitch, roll = angles_from_down(down)
+    assert shot.camera.to_dict()["pitch_deg"] == round(pitch, 3) and shot.camera.to_dict()["roll_deg"] == round(roll, 3)
     # Without the head (the same models folder less its file) the depth's own floor decides, tilted.
     head_path(tmp_path / "models").unlink()
     before = _shot(tmp_path, monkeypatch, box_room, tmp_path / "models")
@@ -142,6 +146,23 @@ def test_without_a_floor_near_the_heads_down_the_depth_decides(small_K):
     assert geo.gravity_source == plain.gravity_source == "pitch"
     np.testing.assert_array_equal(geo.gravity, plain.gravity)
     assert any("no floor near the network's down" in n for n in geo.notes)
+
+
+def test_a_shot_whose_depth_has_no_floor_near_the_head_keeps_the_camera_it_had(tmp_path, monkeypatch, box_room):
+    """The head's down held nowhere (a depth with no floor near it): the shot's camera and notes are those
+    of a shot without the head, and the geometry says why."""
+    import bouncecomp.geometry as geometry
+
+    down = box_room.down / np.linalg.norm(box_room.down)
+    models = _models_with_head(tmp_path, down)
+    monkeypatch.setattr(geometry, "upright_floor",
+                        lambda *a, **k: (None, None, "network", ["gravity from the depth network's up head; the depth "
+                                                                 "shows no floor, so it is kept as it is"]))
+    shot = _shot(tmp_path, monkeypatch, box_room, models)
+    assert shot.geometry.gravity_source == "floor"
+    assert shot.camera.upright is None and shot.camera.sources["pitch"] == "default"
+    assert not any("down from the depth network" in n for n in shot.notes)
+    assert any("no floor near the network's down" in n for n in shot.notes)
 
 
 def test_the_scene_cache_key_holds_the_head(tmp_path, monkeypatch):
