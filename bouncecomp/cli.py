@@ -674,6 +674,9 @@ def calibrate_cmd(
               f"confidence {c.confidence:.2f}")
     if c.note:
         out.print(f"note: {c.note}")
+    if not c.usable:
+        out.print("note: a shot on the learned depth then takes gravity from the depth network's up head, where "
+                  "the depth shows a floor near that down (--pitch/--roll set it)")
     out.print(f"overlay: {paths[0]}")
 
 

@@ -249,6 +249,19 @@ def test_cli_calibrate_prints_the_camera_and_writes_the_overlay(box_photo, tmp_p
     assert r.exit_code == 2 and "missing.png" in r.output and not (tmp_path / "x").exists()
 
 
+def test_cli_calibrate_on_a_photo_without_lines_says_what_a_shot_does_instead(tmp_path):
+    from PIL import Image
+    from typer.testing import CliRunner
+
+    from bouncecomp.cli import app
+
+    Image.fromarray(np.full((120, 160, 3), 90, np.uint8)).save(tmp_path / "flat.png")
+    r = CliRunner().invoke(app, ["calibrate", str(tmp_path / "flat.png"), "--out", str(tmp_path)])
+    assert r.exit_code == 0, r.output
+    text = " ".join(r.output.split())  # the console wraps at its width
+    assert "confidence 0.00" in text and "up head" in text
+
+
 def test_cli_shot_records_the_camera_in_trajectory_json(box_photo, tmp_path):
     from typer.testing import CliRunner
 
