@@ -405,8 +405,9 @@ def upright_floor(z: np.ndarray, valid: np.ndarray, K: Intrinsics, upright: Upri
                          f"confident ({depth_conf:.1f} against {upright.confidence:.2f}), so its floor is kept")
         return found, None, "floor", notes
     if tilt > AGREE_DEG:
-        notes.append(f"the depth's floor is {tilt:.1f} deg from the gravity of {who}, which are the more "
-                     f"confident ({upright.confidence:.2f} against {depth_conf:.1f}) and hold the floor upright")
+        are, hold = ("is", "holds") if upright.source == "network" else ("are", "hold")
+        notes.append(f"the depth's floor is {tilt:.1f} deg from the gravity of {who}, which {are} the more "
+                     f"confident ({upright.confidence:.2f} against {depth_conf:.1f}) and {hold} the floor upright")
     n = -down
     if measured:  # a measured map is kept; the floor's height is its pixels' median along gravity
         h = float(np.median((z * ray_down)[on]))

@@ -179,11 +179,11 @@ def resolve_camera(work: np.ndarray, K: Intrinsics, cfg: ShotConfig) -> CameraUs
         try:
             calib = calibrate(work, K.fx * scale if focal_known else None, seed=cfg.seed, fallback_fov=K.fov_deg)
         except (ValueError, np.linalg.LinAlgError) as exc:  # a degenerate fit must not fail the shot
-            notes.append(f"calibration failed ({exc}); the camera is taken level")
+            notes.append(f"calibration failed ({exc}); the lines do not set the camera")
     use = calib is not None and calib.usable
     if calib is not None and not use:
-        notes.append(f"calibration: {calib.note or 'the lines are not confident'}; the camera is taken level "
-                     "unless --pitch/--roll say otherwise")
+        notes.append(f"calibration: {calib.note or 'the lines are not confident'}; the lines do not set the camera "
+                     "(--pitch/--roll can)")
     if not focal_known and use and calib.focal_px is not None:
         K = Intrinsics.from_focal(K.width, K.height, calib.focal_px / scale, source="lines")
         sources["focal"] = "lines"
