@@ -416,11 +416,17 @@ def train_depth_cmd(
     out.print_json(json.dumps(result["card"]["metrics"]))
 
 
+AnnotatedData = Annotated[list[Path], typer.Option(
+    help="A ProcRooms folder annotated with `bouncecomp dataset annotate DIR --depth-backend learned`; repeat for "
+         "several.")]
+"""The --data of the trainings that read an annotation (G, H and the baselines; the up head)."""
+
+
 @train_app.command("resim", help="Train the re-simulation networks G and H (and --baselines) on annotated ProcRooms "
                                    "data; write models/resim_*.safetensors and models/resim.json.")
 def train_resim_cmd(
     *,
-    data: Annotated[list[Path], typer.Option(help="A ProcRooms folder annotated with `bouncecomp dataset annotate DIR --depth-backend learned`; repeat for several.")],
+    data: AnnotatedData,
     epochs: Annotated[int, typer.Option(help="Passes over the training split (the paper: 1000).")] = 1000,
     batch_size: Annotated[int, typer.Option(help="Samples per step.")] = 256,
     lr: Annotated[float, typer.Option(help="Adam learning rate.")] = 2e-4,
@@ -499,7 +505,7 @@ def train_resim_cmd(
                               "photos whose lines give none); write models/up_head.safetensors and its card.")
 def train_up_cmd(
     *,
-    data: Annotated[list[Path], typer.Option(help="A ProcRooms folder annotated with `bouncecomp dataset annotate DIR --depth-backend learned`; repeat for several.")],
+    data: AnnotatedData,
     epochs: Annotated[int, typer.Option(help="Passes over the training split.")] = 60,
     seed: Annotated[int, typer.Option(help="Seed of the first member's initial weights and batches (the others take the next ones).")] = 0,
     members: Annotated[int, typer.Option(help="Members trained from successive seeds, whose outputs a shot averages.")] = 5,
