@@ -45,6 +45,7 @@ def _models_with_head(tmp_path, down) -> Path:
     shutil.copytree(MODELS, folder, ignore=shutil.ignore_patterns(f"{NAME}.*"))
     weights.save_safetensors({k: torch.from_numpy(v) for k, v in _head_tensors(down).items()},
                              head_path(folder))
+    weights.write_card({"encoder_weights_sha256": weights.fingerprint(folder / "depth_net.safetensors")}, NAME, folder)
     return folder
 
 
@@ -118,6 +119,17 @@ def test_a_photo_without_usable_lines_takes_gravity_from_the_head(tmp_path, monk
     before = _shot(tmp_path, monkeypatch, box_room, tmp_path / "models")
     assert before.geometry.gravity_source == "floor"
     assert angle_deg(before.geometry.floor.normal, -down) > 1.0
+
+
+def test_a_head_of_another_encoder_or_without_its_card_is_not_used(tmp_path, monkeypatch, box_room, caplog):
+    down = box_room.down / np.linalg.norm(box_room.down)
+    models = _models_with_head(tmp_path, down)
+    weights.write_card({"encoder_weights_sha256": "0" * 64}, NAME, models)
+    shot = _shot(tmp_path, monkeypatch, box_room, models)
+    assert shot.geometry.gravity_source == "floor" and shot.camera.sources["pitch"] == "default"
+    assert "another depth network" in caplog.text
+    weights.card_path(NAME, models).unlink()
+    assert load_head(models) is None and "model card not found" in caplog.text
 
 
 def test_the_head_is_not_trusted_beyond_its_tilt_nor_over_the_user_or_no_calibrate(tmp_path, monkeypatch, box_room):
@@ -212,7 +224,7 @@ def test_train_up_end_to_end(tmp_path):
     card = json.loads((tmp_path / "m0" / f"{NAME}.json").read_text())
     assert card["encoder_weights_sha256"] == weights.fingerprint(MODELS / "depth_net.safetensors")
     assert card["training"]["seeds"] == [0, 1] and "--members 2" in card["reproduce"]
-    head = load_head(tmp_path / "m0")
+    head = UpHead(weights.load_safetensors(tmp_path / "m0" / f"{NAME}.safetensors", numpy=True))
     assert head.w0.shape[0] == 2
     r = CliRunner().invoke(app, ["train", "up", "--data", str(data), "--members", "0", "--out", str(tmp_path / "x")])
     assert r.exit_code == 2 and "--members" in r.output and "Traceback" not in r.output

@@ -16,6 +16,7 @@ behaves as before.
 """
 from __future__ import annotations
 
+import logging
 from functools import lru_cache
 from pathlib import Path
 from typing import Optional
@@ -23,6 +24,10 @@ from typing import Optional
 import numpy as np
 
 from .. import weights
+from ..errors import InputError
+from .learned import WEIGHTS_NAME
+
+log = logging.getLogger("bouncecomp")
 
 NAME = "up_head"
 CONFIDENCE = 0.6
@@ -70,15 +75,27 @@ def head_path(folder: Optional[str | Path] = None) -> Path:
 
 
 @lru_cache(maxsize=2)
-def _load(path: str, stamp: tuple) -> UpHead:
+def _load(path: str, stamp: tuple) -> Optional[UpHead]:
+    try:
+        card = weights.read_card(NAME, Path(path).parent)
+    except InputError as exc:
+        log.warning("the up head is not used: %s", exc)
+        return None
+    if card.get("encoder_weights_sha256") != weights.fingerprint(Path(path).with_name(WEIGHTS_NAME)):
+        log.warning("%s was trained on the encoding of another depth network than %s; it is not used "
+                    "(bouncecomp train up makes one for this network)", path, WEIGHTS_NAME)
+        return None
     return UpHead(weights.load_safetensors(path, numpy=True))
 
 
 def load_head(folder: Optional[str | Path] = None) -> Optional[UpHead]:
-    """The up head of ``models/`` (or ``folder``), or None when there is none; read once per file version."""
+    """The up head of ``models/`` (or ``folder``), or None when there is none, or when its card says it read
+    the encoding of another depth network than the one beside it; read once per file version."""
     path = head_path(folder)
     try:
-        st = path.stat()
+        stamp = tuple((st.st_size, st.st_mtime_ns) for st in (path.stat(), path.with_name(WEIGHTS_NAME).stat()))
     except OSError:
         return None
-    return _load(str(path), (st.st_size, st.st_mtime_ns))
+    card = weights.card_path(NAME, path.parent)
+    stamp += ((card.stat().st_size, card.stat().st_mtime_ns) if card.is_file() else None,)
+    return _load(str(path), stamp)
