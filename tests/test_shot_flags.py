@@ -144,5 +144,5 @@ def test_log_lines_are_not_wrapped_when_stderr_is_not_a_terminal(photo, tmp_path
     assert r.returncode == 0, r.stderr
     # The calibration's note on this flat photo is one record of well over 80 characters: it stays one line.
     note = [line for line in r.stderr.splitlines() if "straight segments found" in line]
-    assert len(note) == 1 and note[0].startswith("INFO") and note[0].rstrip().endswith("say otherwise")
+    assert len(note) == 1 and note[0].startswith("INFO") and note[0].rstrip().endswith("(--pitch/--roll can)")
     assert len(note[0]) > 80
