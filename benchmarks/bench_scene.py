@@ -105,12 +105,6 @@ def _no_lines(rgb, *args, **kwargs):
                        note="lines made unusable by the benchmark")
 
 
-def _calibrate(*args, **kwargs):
-    from bouncecomp.calibrate import calibrate
-
-    return calibrate(*args, **kwargs)
-
-
 def _true_as_estimate(settings):
     """A depth backend for the second control: the file backend's depth, marked as not measured."""
     from bouncecomp.depth.file import make_file_backend
@@ -172,6 +166,8 @@ def box_views(n, seed):
 def run_view(tmp: Path, methods: list[str], throws: list[tuple], name, rgb, gt, K, down, height) -> dict:
     import cv2
 
+    import bouncecomp.pipeline as pipeline
+    from bouncecomp import calibrate as calibration
     from bouncecomp.calibrate import angles_from_down
     from bouncecomp.config import CameraSettings, DepthSettings, GeometrySettings, ShotConfig, Throw
     from bouncecomp.errors import BouncecompError
@@ -211,8 +207,7 @@ def run_view(tmp: Path, methods: list[str], throws: list[tuple], name, rgb, gt, 
             pitch, roll = angles_from_down(down)
             cam = replace(cam, pitch=pitch, roll=roll)
         geo_s = GeometrySettings(**{k: m[k] for k in ("scale", "fill_behind") if k in m})
-        import bouncecomp.pipeline as pipeline
-        pipeline.calibrate = _no_lines if m.get("no_lines") else _calibrate
+        pipeline.calibrate = _no_lines if m.get("no_lines") else calibration.calibrate
         row = {"l2_3d": [], "landing": []}
         for throw, gt_x, gt_g in refs:
             depth = DepthSettings(backend=m["backend"], path=str(depth_file) if m.get("true") else None)

@@ -23,11 +23,6 @@ sys.path.insert(0, str(REPO))
 sys.path.insert(0, str(REPO / "benchmarks"))
 
 
-def angles(p: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """Degrees between rows of unit vectors."""
-    return np.degrees(np.arccos(np.clip(np.sum(p * y, axis=1), -1.0, 1.0)))
-
-
 def unit(a: np.ndarray) -> np.ndarray:
     return a / np.linalg.norm(a, axis=1, keepdims=True)
 
@@ -49,6 +44,7 @@ def main() -> None:
     from bouncecomp.camera import Intrinsics
     from bouncecomp.depth.learned import LearnedDepth, weights_path
     from bouncecomp.depth.up import load_head
+    from bouncecomp.training.up import angle_errors as angles
     from bouncecomp.training.up import encodings_and_down
 
     head = load_head()

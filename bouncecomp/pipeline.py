@@ -157,10 +157,8 @@ class CameraUsed:
     notes: list = field(default_factory=list)
 
     def to_dict(self) -> dict:
-        pitch, roll = self.settings.pitch_or_level, 0.0 if self.settings.roll is None else self.settings.roll
-        if self.sources.get("pitch") == "network":  # the up head's angles (the settings keep the default)
-            pitch, roll = angles_from_down(self.upright.down)
-        out = {"pitch_deg": round(pitch, 3), "roll_deg": round(roll, 3),
+        out = {"pitch_deg": round(self.settings.pitch_or_level, 3),
+               "roll_deg": round(0.0 if self.settings.roll is None else self.settings.roll, 3),
                "focal_px": round(self.intrinsics.fx, 3), "sources": dict(self.sources)}
         if self.calibration is not None:
             out["lines"] = self.calibration.to_dict()
@@ -233,7 +231,8 @@ def network_up(camera: CameraUsed, encoding: Optional[np.ndarray], cfg: ShotConf
     pitch, roll = angles_from_down(down)
     note = (f"camera's down from the depth network (the lines give none): pitch {pitch:.1f}, roll {roll:.1f} deg, "
             f"held only to a floor the depth shows near it")
-    return replace(camera, upright=Upright(down, CONFIDENCE, "network"),
+    return replace(camera, settings=replace(camera.settings, pitch=pitch, roll=roll),
+                   upright=Upright(down, CONFIDENCE, "network"),
                    sources={**camera.sources, "pitch": "network", "roll": "network"}, notes=[*camera.notes, note])
 
 

@@ -11,7 +11,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from ..errors import InputError
-from .dataset import MANIFEST, annotation_name, load_manifest
+from .dataset import MANIFEST, annotation_name, load_manifest, load_samples
 
 ANNOTATION = "learned"
 """The depth backend whose annotation (Z0, X0 and the image encoding) the networks read."""
@@ -31,3 +31,14 @@ def require_annotation(folder: str | Path, scene: str = "raw") -> dict:
         raise InputError(f"has no {name} annotation; run `bouncecomp dataset annotate {folder} "
                          f"--depth-backend {ANNOTATION}{flag}` first", path=folder)
     return load_manifest(annotation)
+
+
+def annotated_split(folder: str | Path, split: str, scene: str, fields: list[str]) -> dict:
+    """``fields`` of one split of the folder's learned annotation of ``scene`` (and of its samples), or a
+    one-line error saying what to run: no such annotation, or one without the image encodings asked for."""
+    require_annotation(folder, scene)
+    s = load_samples(folder, split=split, annotation=annotation_folder(scene), fields=fields)
+    if "encoding" in fields and "encoding" not in s:
+        raise InputError(f"its {annotation_folder(scene)} annotation has no image encodings (made by an older "
+                         f"version); delete annot/{annotation_folder(scene)} and annotate again", path=folder)
+    return s

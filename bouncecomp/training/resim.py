@@ -278,19 +278,13 @@ def resim_split(folders, split: str, scene: str = "raw") -> ResimData:
     estimated depth (``ok`` false) are left out; the true depth gives H's target range, and H reads
     the raw estimate Z0 in either (as a shot's H does).
     """
-    from ..synth import load_samples
-    from ..synth.annotations import annotation_folder, require_annotation
+    from ..synth.annotations import annotated_split
 
     folders = list(folders) if isinstance(folders, (list, tuple)) else [folders]
     parts = []
     for f in folders:
-        require_annotation(f, scene)
-        s = load_samples(f, split=split, annotation=annotation_folder(scene),
-                         fields=["trajectory", "depth", "intrinsics", "gravity", "trajectory0", "depth0", "valid0",
-                                 "ok", "encoding"])
-        if "encoding" not in s:
-            raise InputError(f"its {annotation_folder(scene)} annotation has no image encodings (made by an older "
-                             f"version); delete annot/{annotation_folder(scene)} and annotate again", path=f)
+        s = annotated_split(f, split, scene, ["trajectory", "depth", "intrinsics", "gravity", "trajectory0", "depth0",
+                                              "valid0", "ok", "encoding"])
         keep = s["ok"] & np.isfinite(s["trajectory0"]).all((1, 2)) & np.isfinite(s["trajectory"]).all((1, 2))
         stats = np.stack([_depth_stats(z, v) for z, v in zip(s["depth0"][keep], s["valid0"][keep])])
         gt = s["depth"][keep].astype(np.float32)

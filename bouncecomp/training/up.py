@@ -31,14 +31,9 @@ BATCH = 256
 
 def encodings_and_down(folder, split: str, scene: str) -> tuple[np.ndarray, np.ndarray]:
     """(n, C) float32 image encodings and (n, 3) float32 unit true down of one split of an annotated folder."""
-    from ..synth import load_samples
-    from ..synth.annotations import annotation_folder, require_annotation
+    from ..synth.annotations import annotated_split
 
-    require_annotation(folder, scene)
-    s = load_samples(folder, split=split, annotation=annotation_folder(scene), fields=["gravity", "encoding"])
-    if "encoding" not in s:
-        raise InputError(f"its {annotation_folder(scene)} annotation has no image encodings (made by an older "
-                         f"version); delete annot/{annotation_folder(scene)} and annotate again", path=folder)
+    s = annotated_split(folder, split, scene, ["gravity", "encoding"])
     g = s["gravity"].astype(np.float64)
     return s["encoding"].astype(np.float32), (g / np.linalg.norm(g, axis=1, keepdims=True)).astype(np.float32)
 
