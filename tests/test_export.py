@@ -470,6 +470,49 @@ def test_strobe_image_on_synthetic_crops():
     assert int(img2[20, 27, 0]) - int(img2[20, 27, 2]) > 0  # the overlap shows the first (warm, nearer) copy
 
 
+def _path_on_whole_frame(canvas, uv, seen, first, last):
+    """The strobe's path drawn as the docstring of ``_draw_path`` says, on the whole frame: the reference."""
+    from bouncecomp.render.strobe import _PATH_OPACITY
+
+    H, W = canvas.shape[:2]
+    overlay, thickness, span = canvas.copy(), max(1, round(min(H, W) / 360)), max(last - first, 1)
+    for i in range(first, last):
+        if seen[i] and seen[i + 1] and np.isfinite(uv[i:i + 2]).all():
+            p0, p1 = (tuple(int(round(c * 16)) for c in uv[j]) for j in (i, i + 1))
+            color = tuple(float(c) for c in 255.0 * warm_to_cool((i + 0.5 - first) / span))
+            cv2.line(overlay, p0, p1, color, thickness, cv2.LINE_AA, shift=4)
+    changed = (overlay != canvas).any(axis=-1, keepdims=True)
+    mixed = canvas * (1.0 - _PATH_OPACITY) + overlay * _PATH_OPACITY
+    canvas[...] = np.where(changed, np.round(mixed), canvas).astype(np.uint8)
+
+
+@pytest.mark.parametrize("width,height", [(50, 40), (640, 480), (1280, 720), (3840, 2160)])
+def test_strobe_path_drawn_in_its_box_is_the_whole_frames(width, height):
+    """The path is drawn and mixed inside its bounding box only; the pixels are those of drawing it on the
+    whole frame, for paths that cross the frame's edges, leave it, skip unseen frames or hold NaN."""
+    from bouncecomp.render.strobe import _draw_path
+
+    rng = np.random.default_rng(width)
+    drawn = 0
+    for case in range(12 if width < 3000 else 3):
+        T = int(rng.integers(3, 30))
+        uv = rng.uniform([-20, -20], [width + 20, height + 20]) + np.cumsum(
+            rng.normal(0, [3, 30, 200][case % 3], (T, 2)), axis=0)
+        if case % 4 == 0:  # along the left or right edge, in and out of the frame
+            uv[:, 0] = [0.2, width - 0.7, -3.0, width + 2.0][case % 3] + rng.normal(0, 2, T)
+        if case % 5 == 1:
+            uv[int(rng.integers(T))] = np.nan
+        seen = rng.random(T) > 0.15
+        first, last = sorted(int(k) for k in rng.integers(0, T, 2))
+        canvas = rng.integers(0, 256, (height, width, 3), dtype=np.uint8)
+        expected, got = canvas.copy(), canvas.copy()
+        _path_on_whole_frame(expected, uv, seen, first, last)
+        _draw_path(got, uv, seen, first, last)
+        np.testing.assert_array_equal(got, expected)
+        drawn += not np.array_equal(got, canvas)
+    assert drawn >= 2  # the cases draw something
+
+
 def test_strobe_indices_and_ramp():
     cov = np.r_[np.zeros(5), np.ones(100), np.zeros(5)]
     idx = strobe_indices(cov)

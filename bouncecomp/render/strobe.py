@@ -119,22 +119,38 @@ def _draw_path(canvas: np.ndarray, uv: np.ndarray, seen: np.ndarray, first: int,
     import cv2
 
     H, W = canvas.shape[:2]
-    overlay = canvas.copy()
     thickness = max(1, round(min(H, W) / 360))
     scale = 16  # cv2 draws at 1/16 px with shift=4
     span = max(last - first, 1)
-    drawn = False
+    segments = []
     for i in range(first, last):
         if not (seen[i] and seen[i + 1] and np.isfinite(uv[i:i + 2]).all()):
             continue
         p0, p1 = (tuple(int(round(c * scale)) for c in uv[j]) for j in (i, i + 1))
         color = tuple(float(c) for c in 255.0 * warm_to_cool((i + 0.5 - first) / span))
-        cv2.line(overlay, p0, p1, color, thickness, cv2.LINE_AA, shift=4)
-        drawn = True
-    if drawn:
-        changed = (overlay != canvas).any(axis=-1, keepdims=True)
-        mixed = canvas * (1.0 - _PATH_OPACITY) + overlay * _PATH_OPACITY
-        canvas[...] = np.where(changed, np.round(mixed), canvas).astype(np.uint8)
+        segments.append((p0, p1, color))
+    if not segments:
+        return
+    # Drawn and mixed inside the path's box only (a whole 4K frame in float64 is 200 MB): outside it no
+    # line touches a pixel. The box is whole pixels, so the lines' 1/16 px coordinates shift exactly.
+    ends = np.array([p for p0, p1, _ in segments for p in (p0, p1)], np.float64) / scale
+    margin = thickness + 4
+    x0, y0 = (max(0, int(np.floor(ends[:, k].min())) - margin) for k in (0, 1))
+    x1 = min(W, int(np.ceil(ends[:, 0].max())) + margin + 1)
+    y1 = min(H, int(np.ceil(ends[:, 1].max())) + margin + 1)
+    if x0 >= x1 or y0 >= y1:
+        return
+    region = canvas[y0:y1, x0:x1]
+    overlay = region.copy()
+    # cv2 clips a line to the image it draws on: drawn on the region alone, a line the frame's edge
+    # cuts would be cut at the region's edge too, which is the frame's edge there (the box stops
+    # short of the frame only where no line comes within the margin).
+    for p0, p1, color in segments:
+        cv2.line(overlay, (p0[0] - x0 * scale, p0[1] - y0 * scale), (p1[0] - x0 * scale, p1[1] - y0 * scale),
+                 color, thickness, cv2.LINE_AA, shift=4)
+    changed = (overlay != region).any(axis=-1, keepdims=True)
+    mixed = region * (1.0 - _PATH_OPACITY) + overlay * _PATH_OPACITY
+    canvas[y0:y1, x0:x1] = np.where(changed, np.round(mixed), region).astype(np.uint8)
 
 
 def strobe_image(plate: np.ndarray, balls: Sequence[BallCrop], shadows: Sequence[ShadowCrop] = (),
