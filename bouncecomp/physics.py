@@ -1,7 +1,8 @@
 """Mesh + ball + throw -> Trajectory, with pybullet in DIRECT mode, in camera space.
 
-One pybullet client per call, so nothing leaks between shots in one process.
-Gravity is the estimated gravity vector; there is no world frame.
+Each World has a pybullet client of its own while it lives; a closed World's client is reset
+(``resetSimulation``: no body, shape or setting is left) and kept for the next World in the
+process, since connecting costs about 20 ms, twice a shot. Gravity is the estimated gravity vector; there is no world frame.
 
 Bullet combines the contact parameters of two bodies: restitution and sliding
 friction as products, rolling and spinning friction as r0*f1 + r1*f0 (each
@@ -20,6 +21,8 @@ from __future__ import annotations
 
 import logging
 import math
+import os
+import threading
 from dataclasses import dataclass
 
 import numpy as np
@@ -142,6 +145,42 @@ def resolve_throw(throw: Throw, K: Intrinsics, depth_z: np.ndarray, ball: Ball,
     return Launch(start, d / n * throw.speed, np.asarray(throw.spin, dtype=np.float64))
 
 
+_IDLE: list = []
+"""(pid, client) of closed Worlds, reset and ready for the next; a forked process connects its own."""
+_IDLE_MAX = 2
+_IDLE_LOCK = threading.Lock()
+
+
+def _connect():
+    """A pybullet DIRECT client with no body in it: a closed World's, else a new one."""
+    with _IDLE_LOCK:
+        while _IDLE:
+            pid, client = _IDLE.pop()
+            if pid == os.getpid():
+                return client
+    with c_output_silenced():
+        import pybullet
+        from pybullet_utils.bullet_client import BulletClient
+
+        return BulletClient(connection_mode=pybullet.DIRECT)
+
+
+def _release(client) -> None:
+    """Reset ``client`` and keep it for the next World (or disconnect it when enough are kept)."""
+    try:
+        client.resetSimulation()
+    except Exception:  # disconnected already
+        return
+    with _IDLE_LOCK:
+        if len(_IDLE) < _IDLE_MAX:
+            _IDLE.append((os.getpid(), client))
+            return
+    try:
+        client.disconnect()
+    except Exception:
+        pass
+
+
 class World:
     """A pybullet DIRECT client holding the static scene; closed on exit.
 
@@ -152,13 +191,18 @@ class World:
     """
 
     def __init__(self, geo: SceneGeometry, settings: PhysicsSettings):
-        with c_output_silenced():
-            import pybullet
-            from pybullet_utils.bullet_client import BulletClient
+        import pybullet
 
-            self.c = BulletClient(connection_mode=pybullet.DIRECT)
+        self.c = _connect()
         self.pb = pybullet
-        c = self.c
+        try:
+            self._build(geo, settings)
+        except BaseException:
+            self.close()
+            raise
+
+    def _build(self, geo: SceneGeometry, settings: PhysicsSettings) -> None:
+        pybullet, c = self.pb, self.c
         c.setGravity(*map(float, geo.gravity))
         c.setTimeStep(1.0 / settings.substep_hz)
         c.setPhysicsEngineParameter(restitutionVelocityThreshold=RESTITUTION_THRESHOLD,
@@ -182,10 +226,9 @@ class World:
                              rollingFriction=0.0, spinningFriction=0.0)
 
     def close(self):
-        try:
-            self.c.disconnect()
-        except Exception:  # already gone
-            pass
+        c, self.c = self.c, None
+        if c is not None:
+            _release(c)
 
     def __enter__(self):
         return self
@@ -280,15 +323,21 @@ def simulate(geo: SceneGeometry, ball: Ball, surface: Surface, launch: Launch,
         quat = np.empty((steps + 1, 4))
         touch = np.zeros(steps + 1, dtype=bool)
 
+        # The client's calls looked up once: each lookup on a BulletClient makes a new partial, and a
+        # throw makes thousands of calls.
+        get_pose, get_velocity, world_frame = c.getBasePositionAndOrientation, c.getBaseVelocity, c.WORLD_FRAME
+        push, step, detect, contacts = c.applyExternalForce, c.stepSimulation, c.performCollisionDetection, \
+            c.getContactPoints
+
         def record(i):
-            p, q = c.getBasePositionAndOrientation(body)
+            p, q = get_pose(body)
             pos[i], quat[i] = p, q
             # The contact manifold stepSimulation leaves behind was found at the
             # positions *before* its integration step; detect again so the flag
             # belongs to this state (otherwise every contact lands one sample late,
             # on a state already 1-2 cm above the floor).
-            c.performCollisionDetection()
-            points = [pt for b in world.bodies for pt in c.getContactPoints(body, b)]
+            detect()
+            points = [pt for b in world.bodies for pt in contacts(body, b)]
             touch[i] = any(pt[8] <= CONTACT_TOLERANCE for pt in points)
             # Bullet resolves a contact over a few sub-steps, so at impact the ball
             # sits up to ~1 cm inside the surface. The recorded (shown) state is put
@@ -302,12 +351,12 @@ def simulate(geo: SceneGeometry, ball: Ball, surface: Surface, launch: Launch,
         corrections: list[float] = [0.0]
         record(0)
         for i in range(1, steps + 1):
-            v = np.array(c.getBaseVelocity(body)[0])
+            v = np.array(get_velocity(body)[0])
             speed = float(np.linalg.norm(v))
             if speed > 0 and drag_k > 0:
-                centre = c.getBasePositionAndOrientation(body)[0]  # at the centre of mass: no torque
-                c.applyExternalForce(body, -1, (-drag_k * speed * v).tolist(), centre, c.WORLD_FRAME)
-            c.stepSimulation()
+                centre = get_pose(body)[0]  # at the centre of mass: no torque
+                push(body, -1, (-drag_k * speed * v).tolist(), centre, world_frame)
+            step()
             record(i)
     finally:
         c.removeBody(body)  # the world is the scene again, for the next throw

@@ -68,11 +68,47 @@ def test_drag_slows_a_beach_ball_not_a_bowling_ball(floor_geo):
 def test_same_throw_twice_is_identical_and_clients_do_not_leak(floor_geo):
     import pybullet
 
+    import bouncecomp.physics as physics
+
     ball = _ball()
     a = _drop(floor_geo, ball, Surface(name="r"), 0.8, duration=1.0)
     b = _drop(floor_geo, ball, Surface(name="r"), 0.8, duration=1.0)
     np.testing.assert_array_equal(a.position, b.position)
-    assert not pybullet.isConnected(0) or pybullet.getConnectionInfo(0)["isConnected"] == 0
+    # Closed Worlds' clients are kept, reset, for the next (a few at most), and hold nothing.
+    for _ in range(2 * physics._IDLE_MAX + 1):
+        with physics.World(floor_geo, PhysicsSettings()):
+            pass
+    connected = [k for k in range(64) if pybullet.getConnectionInfo(k)["isConnected"]]
+    assert len(connected) <= physics._IDLE_MAX
+    assert sorted(c._client for _, c in physics._IDLE) == connected
+    assert all(pybullet.getNumBodies(physicsClientId=k) == 0 for k in connected)
+
+
+def test_a_kept_client_gives_a_fresh_clients_trajectory_bit_for_bit(floor_geo, small_K, floor_depth, monkeypatch):
+    """A World on a client another World used and closed (another scene, gravity and time step, a ball
+    added and removed) runs a throw exactly as on a newly connected client."""
+    import bouncecomp.physics as physics
+
+    tilted = scene_geometry(floor_depth * 0.8, np.ones_like(floor_depth, bool), small_K, GeometrySettings(),
+                            CameraSettings(), g=(0.0, 9.0, 2.0))
+    ball, surface = _ball(drag_coefficient=0.47), Surface(name="r")
+    launch = Launch(np.array([0.1, H - 0.9, 2.5]), np.array([0.8, -1.2, 1.5]), np.array([3.0, 0.0, 1.0]))
+
+    def throw():
+        return simulate(floor_geo, ball, surface, launch, PhysicsSettings(duration=1.2))[0]
+
+    monkeypatch.setattr(physics, "_IDLE", [])
+    monkeypatch.setattr(physics, "_IDLE_MAX", 0)  # every World connects anew
+    fresh = throw()
+    monkeypatch.setattr(physics, "_IDLE_MAX", 1)
+    simulate(tilted, ball, surface, launch, PhysicsSettings(duration=0.7, substep_hz=480.0))
+    assert len(physics._IDLE) == 1
+    kept = physics._IDLE[0][1]
+    again = throw()
+    assert physics._IDLE[0][1] is kept  # the same client ran it
+    np.testing.assert_array_equal(again.position, fresh.position)
+    np.testing.assert_array_equal(again.orientation, fresh.orientation)
+    np.testing.assert_array_equal(again.contacts, fresh.contacts)
 
 
 def test_ball_started_under_the_floor_is_moved_out_with_a_note(floor_geo, small_K, floor_depth):
