@@ -2,7 +2,8 @@
 
 Each World has a pybullet client of its own while it lives; a closed World's client is reset
 (``resetSimulation``: no body, shape or setting is left) and kept for the next World in the
-process, since connecting costs about 20 ms, twice a shot. Gravity is the estimated gravity vector; there is no world frame.
+process, since connecting costs about 20 ms, twice a shot.
+Gravity is the estimated gravity vector; there is no world frame.
 
 Bullet combines the contact parameters of two bodies: restitution and sliding
 friction as products, rolling and spinning friction as r0*f1 + r1*f0 (each
