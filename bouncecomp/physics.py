@@ -153,7 +153,8 @@ _IDLE_LOCK = threading.Lock()
 
 
 def _connect():
-    """A pybullet DIRECT client with no body in it: a closed World's, else a new one."""
+    """A pybullet DIRECT client with no body in it: a closed World's, else a new one (pybullet's import
+    and connection print to the C stdout, which is silenced)."""
     with _IDLE_LOCK:
         while _IDLE:
             pid, client = _IDLE.pop()
@@ -192,9 +193,9 @@ class World:
     """
 
     def __init__(self, geo: SceneGeometry, settings: PhysicsSettings):
-        import pybullet
-
         self.c = _connect()
+        import pybullet  # imported (quietly) by _connect
+
         self.pb = pybullet
         try:
             self._build(geo, settings)

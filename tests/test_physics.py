@@ -151,3 +151,20 @@ def test_contact_flags_mark_the_lowest_states(floor_geo):
     assert abs(first - lowest) <= 1
     # A flagged state touches the floor: its centre is within a few mm of resting height.
     assert abs(y[first] - (H - ball.radius)) < 0.012
+
+
+def test_a_world_prints_nothing(tmp_path):
+    """pybullet prints its build time to the C stdout when it is imported: a shot's output (--json) stays clean."""
+    import subprocess
+    import sys
+
+    code = ("import numpy as np\n"
+            "from bouncecomp.geometry import SceneGeometry\n"
+            "from bouncecomp.config import PhysicsSettings\n"
+            "from bouncecomp.physics import World\n"
+            "v = np.array([[0, 1, 1], [1, 1, 1], [0, 1, 2]], float)\n"
+            "geo = SceneGeometry(v, np.array([[0, 1, 2]], np.int32), np.array([0.0, 9.81, 0.0]), None, \"user\", 1)\n"
+            "World(geo, PhysicsSettings()).close()\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=tmp_path, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout == ""
