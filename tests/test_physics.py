@@ -154,7 +154,8 @@ def test_contact_flags_mark_the_lowest_states(floor_geo):
 
 
 def test_a_world_prints_nothing(tmp_path):
-    """pybullet prints its build time to the C stdout when it is imported: a shot's output (--json) stays clean."""
+    """pybullet prints its build time to the C stderr when it is imported, and "argv[0]=" when it connects:
+    neither reaches a shot's progress lines or its --json."""
     import subprocess
     import sys
 
@@ -167,4 +168,4 @@ def test_a_world_prints_nothing(tmp_path):
             "World(geo, PhysicsSettings()).close()\n")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=tmp_path, timeout=120)
     assert out.returncode == 0, out.stderr
-    assert out.stdout == ""
+    assert (out.stdout, out.stderr) == ("", "")
