@@ -740,29 +740,6 @@ def test_the_pipe_sends_every_frame_in_order(tmp_path):
     assert (tmp_path / "x.rgb").read_bytes() == b"".join(f.tobytes() for f in frames)
 
 
-@pytest.mark.skipif(not hasattr(__import__("fcntl"), "F_GETPIPE_SZ"), reason="Linux pipes only")
-def test_the_encoders_pipe_is_widened_and_the_mp4_is_the_same(tmp_path, monkeypatch):
-    import fcntl
-
-    rng = np.random.default_rng(3)
-    frames = [rng.integers(0, 256, (360, 640, 3), dtype=np.uint8) for _ in range(4)]
-
-    def mp4(name):
-        pipe = export.h264_writer(tmp_path / name, 640, 360, 30.0)
-        size = fcntl.fcntl(pipe._proc.stdin.fileno(), fcntl.F_GETPIPE_SZ)
-        for f in frames:
-            pipe.send(f)
-        pipe.close()
-        return size, (tmp_path / name).read_bytes()
-
-    wide, data = mp4("wide.mp4")
-    monkeypatch.setattr(export, "_widen_pipe", lambda stream, size: None)
-    narrow, same = mp4("narrow.mp4")
-    cap = int(Path("/proc/sys/fs/pipe-max-size").read_text())
-    assert wide == min(export.FFmpegPipe.PIPE_BYTES, cap) and wide >= narrow
-    assert data == same
-
-
 # ---------------------------------------------------------------------------
 # Pass functions on synthetic crops
 # ---------------------------------------------------------------------------

@@ -253,19 +253,6 @@ def _raw_input(pix_fmt: str, width: int, height: int, fps: float) -> list[str]:
     return ["-f", "rawvideo", "-pix_fmt", pix_fmt, "-s", f"{width}x{height}", "-framerate", f"{fps:g}", "-i", "-"]
 
 
-def _widen_pipe(stream, size: int) -> None:
-    """Give the pipe under ``stream`` a buffer of ``size`` bytes where the system allows it (Linux's
-    F_SETPIPE_SZ, capped by /proc/sys/fs/pipe-max-size); elsewhere, or when refused, it stays as it is."""
-    try:
-        import fcntl
-
-        with open("/proc/sys/fs/pipe-max-size") as f:
-            size = min(size, int(f.read()))  # above it the call fails unless root
-        fcntl.fcntl(stream.fileno(), fcntl.F_SETPIPE_SZ, size)
-    except (ImportError, AttributeError, OSError, ValueError):
-        pass
-
-
 class FFmpegPipe:
     """One ffmpeg process encoding the raw frames written to its stdin into ``path``.
 
@@ -278,9 +265,6 @@ class FFmpegPipe:
     """
 
     QUEUE_BYTES = 32 << 20
-    PIPE_BYTES = 1 << 20
-    """The pipe's buffer (Linux's 64 KB by default): a 1280x720 frame then goes over in three reads, not
-    42, which takes 0.1 s of system time off ffmpeg's encode of a 45-frame shot (the same bytes out)."""
 
     def __init__(self, path: Path, args: list[str]):
         self.path = Path(path)
@@ -288,7 +272,6 @@ class FFmpegPipe:
         self._proc = subprocess.Popen([ffmpeg_exe(), "-hide_banner", "-nostdin", "-loglevel", "error", "-y",
                                        *args, str(self.path)],
                                       stdin=subprocess.PIPE, stdout=subprocess.DEVNULL, stderr=self._log)
-        _widen_pipe(self._proc.stdin, self.PIPE_BYTES)
         self._queue: queue.Queue | None = None
         self._feeder: threading.Thread | None = None
         self._failed = False
