@@ -5,11 +5,11 @@
 The machine's speed swings by up to 1.5 times within minutes (other guests take
 the cores), far more than most changes move a shot. So a speed-up is measured
 in pairs: each checkout's own ``benchmarks/bench_pipeline.py`` (which imports its
-own checkout) runs once, then the other's, and so on; each pair gives a ratio
-(this / other), and the medians and ranges of those ratios are what to report,
-with the seconds of both. Compile the other checkout's bytecode first where
-PYTHONDONTWRITEBYTECODE is set (``python -m compileall -q bouncecomp``), as
-``make setup`` does for this one. A benchmark, not a test.
+own checkout) runs once, then the other's, then the other's first in the next
+pair (A B, B A, ...); each pair gives a ratio (this / other), and the medians
+and ranges of those ratios are what to report, with the seconds of both.
+Compile the other checkout's bytecode first where PYTHONDONTWRITEBYTECODE is
+set (``python -m compileall -q bouncecomp``), as ``make setup`` does for this one. A benchmark, not a test.
 """
 from __future__ import annotations
 
@@ -27,6 +27,7 @@ PATTERNS = {
     "cold": r"^cold CLI 1280x720\s+([\d.]+) s",
     "warm": r"^warm in-process \(2nd shot on\)\s+([\d.]+) s",
     "warm CPU, own process": r"CPU a warm shot \(s\): its process ([\d.]+)",
+    "warm CPU, ffmpeg": r"CPU a warm shot \(s\): its process [\d.]+, ffmpeg ([\d.]+)",
     "second": r"^second throw, cached scene\s+([\d.]+) s",
     "preview": r"^--preview cold\s+([\d.]+) s",
     "4k": r"^3840x2160, 3 s, cold CLI\s+([\d.]+) s",
@@ -67,7 +68,12 @@ def main() -> None:
     bench_args = ["--only", args.only, "--repeat", str(args.repeat)]
     pairs: list[tuple[dict, dict]] = []
     for k in range(args.pairs):
-        here, there = run(REPO, bench_args), run(other, bench_args)
+        # Each pair in the other order from the last (A B, B A, ...): whichever runs second in a pair may
+        # find the machine warmer or busier.
+        if k % 2:
+            there, here = run(other, bench_args), run(REPO, bench_args)
+        else:
+            here, there = run(REPO, bench_args), run(other, bench_args)
         pairs.append((here, there))
         print(f"pair {k + 1}: " + "; ".join(f"{n} {here[n]:.2f} / {there[n]:.2f}" for n in here if n in there),
               flush=True)
