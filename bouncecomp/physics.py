@@ -153,8 +153,8 @@ _IDLE_LOCK = threading.Lock()
 
 
 def _connect():
-    """A pybullet DIRECT client with no body in it: a closed World's, else a new one (pybullet's import
-    and connection print to the C stdout, which is silenced)."""
+    """A pybullet DIRECT client with no body in it: a closed World's, else a new one (what pybullet's
+    import and connection print to the C stdout and stderr is silenced)."""
     with _IDLE_LOCK:
         while _IDLE:
             pid, client = _IDLE.pop()

@@ -74,14 +74,18 @@ def test_same_throw_twice_is_identical_and_clients_do_not_leak(floor_geo):
     a = _drop(floor_geo, ball, Surface(name="r"), 0.8, duration=1.0)
     b = _drop(floor_geo, ball, Surface(name="r"), 0.8, duration=1.0)
     np.testing.assert_array_equal(a.position, b.position)
-    # Closed Worlds' clients are kept, reset, for the next (a few at most), and hold nothing.
+    # Closed Worlds' clients are kept, reset, for the next (a few at most), and hold nothing. (Another
+    # test's World still alive holds its client: only what these Worlds leave connected is counted.)
+    def connected():
+        return {k for k in range(1024) if pybullet.getConnectionInfo(k)["isConnected"]}
+
+    before = connected()
     for _ in range(2 * physics._IDLE_MAX + 1):
         with physics.World(floor_geo, PhysicsSettings()):
             pass
-    connected = [k for k in range(64) if pybullet.getConnectionInfo(k)["isConnected"]]
-    assert len(connected) <= physics._IDLE_MAX
-    assert sorted(c._client for _, c in physics._IDLE) == connected
-    assert all(pybullet.getNumBodies(physicsClientId=k) == 0 for k in connected)
+    kept = {c._client for _, c in physics._IDLE}
+    assert len(kept) <= physics._IDLE_MAX and connected() - before <= kept
+    assert all(pybullet.getNumBodies(physicsClientId=k) == 0 for k in kept)
 
 
 def test_a_kept_client_gives_a_fresh_clients_trajectory_bit_for_bit(floor_geo, small_K, floor_depth, monkeypatch):
