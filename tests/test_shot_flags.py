@@ -121,6 +121,39 @@ def test_an_output_path_through_a_file_is_refused_before_the_shot(photo, tmp_pat
     assert blocker.read_text() == ""
 
 
+def _refusing_folder(tmp_path, monkeypatch) -> Path:
+    """A folder that os.access says this user may write but where making a folder fails: a kernel
+    filesystem as root; for another user a read-only folder, with os.access made to say yes (as NFS
+    with root squashed, or a read-only bind mount, say yes)."""
+    import os
+
+    if os.geteuid() == 0:
+        kernel = Path("/sys/kernel")
+        try:
+            (kernel / ".bouncecomp-test").mkdir()
+        except OSError:
+            return kernel
+        (kernel / ".bouncecomp-test").rmdir()
+        pytest.skip("/sys/kernel takes new folders here")
+    folder = tmp_path / "read-only"
+    folder.mkdir()
+    folder.chmod(0o555)
+    real = os.access
+    monkeypatch.setattr(os, "access", lambda path, mode, **kw: True if Path(path) == folder else real(path, mode))
+    return folder
+
+
+def test_an_output_folder_the_filesystem_refuses_is_refused_before_the_shot(photo, tmp_path, monkeypatch):
+    folder = _refusing_folder(tmp_path, monkeypatch)
+    before = sorted(folder.iterdir())
+    t0 = time.perf_counter()
+    r = runner.invoke(app, ["render", str(photo), "--out", str(folder / "shots")])
+    assert r.exit_code == 2 and f"cannot write under {folder}" in r.output
+    assert len(r.output.strip().splitlines()) == 1
+    assert time.perf_counter() - t0 < 2.0  # before the depth, the physics and the frames
+    assert sorted(folder.iterdir()) == before
+
+
 def test_the_library_validates_too():
     from bouncecomp.config import Throw
     from bouncecomp.errors import InputError

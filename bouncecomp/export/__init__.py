@@ -789,7 +789,12 @@ def check_exports(settings) -> None:
 
 def check_output_root(out_root: str | Path) -> None:
     """Refuse, before any work, an output root that could not be created: a path through an existing
-    file, or under a folder this user cannot write. Nothing is created here."""
+    file, or under a folder this user cannot write. Nothing is left behind here.
+
+    The permission bits are not the whole answer: root passes ``os.access`` where the filesystem still
+    refuses (a kernel filesystem, NFS that maps root to nobody, a read-only bind mount), and the shot
+    would fail only once it was computed. So a folder is also made and removed where the root would be.
+    """
     root = Path(out_root)
     probe = root
     while not probe.exists() and probe.parent != probe:
@@ -797,8 +802,14 @@ def check_output_root(out_root: str | Path) -> None:
     if probe.exists() and not probe.is_dir():
         where = "is a file" if probe == root else f"goes through the file {probe}"
         raise InputError(f"the output folder {where}", path=root)
-    if probe.exists() and not os.access(probe, os.W_OK | os.X_OK):
+    if not probe.exists():
+        return
+    if not os.access(probe, os.W_OK | os.X_OK):
         raise InputError(f"cannot write under {probe}", path=root)
+    try:
+        os.rmdir(tempfile.mkdtemp(prefix=".bouncecomp-probe-", dir=probe))
+    except OSError as exc:
+        raise InputError(f"cannot write under {probe} ({exc.strerror or exc})", path=root) from None
 
 
 def write_shot(shot, out_root: str | Path, *, name: str | None = None,
