@@ -4,12 +4,13 @@ What ``pipeline.estimate_scene`` produces (the camera used, the raw and the cons
 scene geometry, the network's image encoding, the notes) is stored once per photo and set of scene
 settings, and read back bit for bit: a shot made from a cached scene is byte-identical to the one
 made without it. The photo's pixels are not stored; decoding the photo again is cheap (about 30 ms
-for 1280x720) and keeps an entry about a third smaller.
+for 1280x720) and keeps an entry about a third smaller. This module stores and reads; the pipeline
+asks it (``pipeline.cached_scene``), and it imports nothing of the pipeline.
 
 Key (:func:`scene_key`): SHA-256 over the photo file's bytes (its EXIF focal length and orientation
 are inside them), the resolved depth backend and what its depth depends on (the learned network's
 weights fingerprint, the depth file's SHA-256, the hf model's name and files), every ShotConfig
-field in ``pipeline.SCENE_SETTINGS`` and ``physics.gravity``, the cache format, bouncecomp's version
+field in ``config.SCENE_SETTINGS`` and ``physics.gravity``, the cache format, bouncecomp's version
 and the SHA-256 of its own source files (an upgraded or edited stage never gets an old scene), the
 numerical libraries' versions, and the thread setting (a BLAS or torch's CPU kernels may give
 different last bits with a different thread count; the learned network runs on NumPy's BLAS, the
@@ -194,8 +195,8 @@ def scene_key(photo_path: str | os.PathLike, cfg) -> str:
     for an unknown backend: the caller then estimates without the cache, and that reports it.
     """
     from . import __version__
+    from .config import SCENE_SETTINGS
     from .depth import resolve_name
-    from .pipeline import SCENE_SETTINGS
 
     backend = resolve_name(cfg.depth.backend)
     plain = cfg.to_dict()
@@ -222,8 +223,7 @@ def _types() -> dict:
     from .camera import Intrinsics
     from .config import CameraSettings
     from .depth import DepthMap
-    from .geometry import Plane, SceneGeometry, Upright
-    from .pipeline import CameraUsed
+    from .geometry import CameraUsed, Plane, SceneGeometry, Upright
 
     return {c.__name__: c for c in (Calibration, CameraSettings, CameraUsed, DepthMap, Intrinsics, Plane,
                                     SceneGeometry, Upright)}
@@ -432,77 +432,6 @@ def evict(folder: Path, limit: int, *, keep: str = "", suffix: str = SUFFIX) -> 
             removed.append(name)
         total -= size
     return removed
-
-
-# ---------------------------------------------------------------------------
-# The pipeline's entry point
-# ---------------------------------------------------------------------------
-def cached_scene(photo, config=None, *, use_cache: bool = True, on_stage=None):
-    """``pipeline.estimate_scene``, through the cache: the stored scene when there is one, else the
-    estimated scene (then stored). ``photo``: a path (a ``Photo`` already in memory is estimated as it
-    is: there are no file bytes to key it by). ``scene.cache`` says what happened: "hit", "stored",
-    "miss" (estimated, not stored: the folder could not be written, or the entry is over the bound)
-    or "off" (not asked, or no key could be made; the stage that cannot read its input says so).
-
-    On a hit ``on_stage`` hears "load" and then "cache" (the read) instead of calibrate, depth and
-    geometry; the log gets one note either way.
-    """
-    from dataclasses import replace
-
-    from .config import ShotConfig
-    from .errors import BouncecompError
-    from .image import Photo, load_photo, working_copy
-    from .pipeline import Scene, _check_throw_fits, estimate_scene
-
-    cfg = (config or ShotConfig()).validate()
-    limit = size_limit() if use_cache else 0
-    if isinstance(photo, Photo) or limit == 0:
-        scene = estimate_scene(photo, cfg, on_stage=on_stage)
-        scene.cache = "off"
-        return scene
-    try:
-        key = scene_key(photo, cfg)
-    except (OSError, BouncecompError) as exc:  # estimate_scene names the unreadable input
-        log.debug(f"scene cache not used: {exc}")
-        scene = estimate_scene(photo, cfg, on_stage=on_stage)
-        scene.cache = "off"
-        return scene
-    folder = scenes_dir()
-
-    t0 = time.perf_counter()
-    stored = read_entry(folder, key)
-    t_read = time.perf_counter() - t0
-    if stored is not None:
-        t0 = time.perf_counter()
-        loaded = load_photo(photo)
-        cfg = replace(cfg, photo=str(Path(loaded.path).resolve()))
-        _check_throw_fits(cfg, loaded)
-        Kw = stored["work_intrinsics"]
-        # The processed copy at the size the scene was estimated at (pipeline.processing_side's): its long
-        # side is that size exactly, so the same call remakes it.
-        work, scale = working_copy(loaded.rgb, max(Kw.width, Kw.height))
-        t_load = time.perf_counter() - t0
-        if (Kw.width, Kw.height) != (work.shape[1], work.shape[0]):  # the checksum passed: cannot happen
-            log.info(f"{folder / (key + SUFFIX)}: scene cache entry ignored (it is not of this photo's size); "
-                     "estimating the scene again")
-            stored = None
-    if stored is None:
-        scene = estimate_scene(photo, cfg, on_stage=on_stage)
-        stored_ok = write_entry(folder, key, pack(scene, key), limit)
-        scene.cache = "stored" if stored_ok else "miss"
-        if stored_ok:
-            log.info(f"scene stored in the cache ({key[:12]}): the next throw into this photo skips "
-                     "calibrate, depth and geometry")
-        return scene
-    timings = {"load": t_load, "cache": t_read}
-    if on_stage:
-        on_stage("load", timings["load"])
-        on_stage("cache", timings["cache"])
-    log.info(f"scene from the cache ({key[:12]}): calibrate, depth and geometry skipped")
-    notes = list(loaded.notes) + list(stored["notes"])
-    return Scene(cfg, loaded, work, scale, stored["intrinsics"], Kw, stored["camera"], stored["depth_backend"],
-                 stored["raw_depth"], stored["depth"], stored["geometry"], timings, notes, stored["encoding"],
-                 cache="hit")
 
 
 # ---------------------------------------------------------------------------

@@ -371,6 +371,11 @@ class ExportSettings:
     shows: for placing a throw. The other output settings are kept (for the full shot) but not written."""
 
 
+SCENE_SETTINGS = ("camera", "depth", "geometry", "seed")
+"""The ShotConfig fields a shot's scene depends on (and physics.gravity, which holds the floor upright):
+what the per-photo scene cache keys by, and what a second throw into one scene must share."""
+
+
 @dataclass(frozen=True)
 class ShotConfig:
     """The whole resolved configuration of one shot; saved as shot.toml beside every output."""

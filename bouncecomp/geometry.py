@@ -8,12 +8,13 @@ from __future__ import annotations
 import logging
 import math
 import zlib
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Optional
 
 import numpy as np
 
+from .calibrate import Calibration
 from .camera import Intrinsics, unproject
 from .config import CameraSettings, GeometrySettings
 
@@ -99,6 +100,32 @@ class Upright:
     """0-1, as the source rates itself; below USABLE_UPRIGHT the depth decides alone."""
     source: str = "lines"
     """"lines", "user" or "network" (``depth/up.py``)."""
+
+
+@dataclass(frozen=True)
+class CameraUsed:
+    """The camera a shot ran with: each value with where it came from (the user, EXIF, the lines, a default)."""
+
+    intrinsics: Intrinsics
+    """Of the full-size photo."""
+    settings: CameraSettings
+    """cfg.camera with pitch and roll filled in as used (what the depth backends and the geometry see)."""
+    upright: Optional[Upright]
+    """Gravity for the geometry from the user's angles, the lines or the up head (``network_up``, where the
+    geometry held a floor to it); None: the depth's floor decides."""
+    sources: dict
+    """{"pitch": "user"|"lines"|"network"|"default", "roll": ..., "focal": "exif"|"focal-px"|"fov"|"lines"|
+    "default"}."""
+    calibration: Optional[Calibration]
+    notes: list = field(default_factory=list)
+
+    def to_dict(self) -> dict:
+        out = {"pitch_deg": round(self.settings.pitch_or_level, 3),
+               "roll_deg": round(0.0 if self.settings.roll is None else self.settings.roll, 3),
+               "focal_px": round(self.intrinsics.fx, 3), "sources": dict(self.sources)}
+        if self.calibration is not None:
+            out["lines"] = self.calibration.to_dict()
+        return out
 
 
 def grid_stride(width: int, height: int, max_triangles: int) -> int:

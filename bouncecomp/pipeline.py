@@ -18,11 +18,11 @@ from typing import Callable, Iterator, Optional
 import numpy as np
 
 from .camera import Intrinsics
-from .calibrate import Calibration, angles_from_down, calibrate, down_from_angles
-from .config import CameraSettings, ShotConfig
+from .calibrate import angles_from_down, calibrate, down_from_angles
+from .config import SCENE_SETTINGS, CameraSettings, ShotConfig
 from .depth import DepthMap, select_backend
 from .errors import InputError
-from .geometry import SceneGeometry, Upright, scene_geometry
+from .geometry import CameraUsed, SceneGeometry, Upright, scene_geometry
 from .image import Photo, load_photo, photo_intrinsics, working_copy
 from .physics import Launch, World, resolve_throw, simulate
 from .render.ball import BallCrop, ShadowCrop
@@ -86,7 +86,7 @@ class Shot:
     notes: list[str] = field(default_factory=list)
     scene_cache: str = "off"
     """Where the scene came from: "hit" (the scene cache), "stored" / "miss" (estimated, and stored or
-    not), "off" (estimated, the cache not asked); see cache.cached_scene. Not an output: the shot is
+    not), "off" (estimated, the cache not asked); see cached_scene. Not an output: the shot is
     the same bytes either way."""
 
     @property
@@ -137,32 +137,6 @@ def _throw_in_working_pixels(cfg: ShotConfig, scale: float):
     def s(uv):
         return None if uv is None else ((uv[0] + 0.5) * scale - 0.5, (uv[1] + 0.5) * scale - 0.5)
     return replace(t, start_uv=s(t.start_uv), aim_uv=s(t.aim_uv))
-
-
-@dataclass(frozen=True)
-class CameraUsed:
-    """The camera a shot ran with: each value with where it came from (the user, EXIF, the lines, a default)."""
-
-    intrinsics: Intrinsics
-    """Of the full-size photo."""
-    settings: CameraSettings
-    """cfg.camera with pitch and roll filled in as used (what the depth backends and the geometry see)."""
-    upright: Optional[Upright]
-    """Gravity for the geometry from the user's angles, the lines or the up head (``network_up``, where the
-    geometry held a floor to it); None: the depth's floor decides."""
-    sources: dict
-    """{"pitch": "user"|"lines"|"network"|"default", "roll": ..., "focal": "exif"|"focal-px"|"fov"|"lines"|
-    "default"}."""
-    calibration: Optional[Calibration]
-    notes: list = field(default_factory=list)
-
-    def to_dict(self) -> dict:
-        out = {"pitch_deg": round(self.settings.pitch_or_level, 3),
-               "roll_deg": round(0.0 if self.settings.roll is None else self.settings.roll, 3),
-               "focal_px": round(self.intrinsics.fx, 3), "sources": dict(self.sources)}
-        if self.calibration is not None:
-            out["lines"] = self.calibration.to_dict()
-        return out
 
 
 def resolve_camera(work: np.ndarray, K: Intrinsics, cfg: ShotConfig) -> CameraUsed:
@@ -337,11 +311,7 @@ class Scene:
     """(C,) float32: the learned depth network's image encoding of ``work``, from the same pass as the
     depth (None with another backend); the re-simulation networks read it."""
     cache: str = "off"
-    """"hit" when read from the scene cache, else how it was estimated (see cache.cached_scene)."""
-
-
-SCENE_SETTINGS = ("camera", "depth", "geometry", "seed")
-"""The ShotConfig fields a Scene depends on (and physics.gravity, which holds the floor upright)."""
+    """"hit" when read from the scene cache, else how it was estimated (see cached_scene)."""
 
 
 def same_scene(a: ShotConfig, b: ShotConfig) -> bool:
@@ -406,6 +376,70 @@ def estimate_scene(photo: str | Path | Photo, config: Optional[ShotConfig] = Non
     done("geometry", t0)
     return Scene(cfg, photo, work, scale, K, Kw, camera, backend_name, raw_depth, depth, geo, timings, notes,
                  encoding)
+
+
+def cached_scene(photo, config=None, *, use_cache: bool = True, on_stage=None):
+    """:func:`estimate_scene` through the per-photo scene cache (cache.py): the stored scene when there is one, else the
+    estimated scene (then stored). ``photo``: a path (a ``Photo`` already in memory is estimated as it
+    is: there are no file bytes to key it by). ``scene.cache`` says what happened: "hit", "stored",
+    "miss" (estimated, not stored: the folder could not be written, or the entry is over the bound)
+    or "off" (not asked, or no key could be made; the stage that cannot read its input says so).
+
+    On a hit ``on_stage`` hears "load" and then "cache" (the read) instead of calibrate, depth and
+    geometry; the log gets one note either way.
+    """
+    from .cache import SUFFIX, pack, read_entry, scene_key, scenes_dir, size_limit, write_entry
+    from .errors import BouncecompError
+
+    cfg = (config or ShotConfig()).validate()
+    limit = size_limit() if use_cache else 0
+    if isinstance(photo, Photo) or limit == 0:
+        scene = estimate_scene(photo, cfg, on_stage=on_stage)
+        scene.cache = "off"
+        return scene
+    try:
+        key = scene_key(photo, cfg)
+    except (OSError, BouncecompError) as exc:  # estimate_scene names the unreadable input
+        log.debug(f"scene cache not used: {exc}")
+        scene = estimate_scene(photo, cfg, on_stage=on_stage)
+        scene.cache = "off"
+        return scene
+    folder = scenes_dir()
+
+    t0 = time.perf_counter()
+    stored = read_entry(folder, key)
+    t_read = time.perf_counter() - t0
+    if stored is not None:
+        t0 = time.perf_counter()
+        loaded = load_photo(photo)
+        cfg = replace(cfg, photo=str(Path(loaded.path).resolve()))
+        _check_throw_fits(cfg, loaded)
+        Kw = stored["work_intrinsics"]
+        # The processed copy at the size the scene was estimated at (pipeline.processing_side's): its long
+        # side is that size exactly, so the same call remakes it.
+        work, scale = working_copy(loaded.rgb, max(Kw.width, Kw.height))
+        t_load = time.perf_counter() - t0
+        if (Kw.width, Kw.height) != (work.shape[1], work.shape[0]):  # the checksum passed: cannot happen
+            log.info(f"{folder / (key + SUFFIX)}: scene cache entry ignored (it is not of this photo's size); "
+                     "estimating the scene again")
+            stored = None
+    if stored is None:
+        scene = estimate_scene(photo, cfg, on_stage=on_stage)
+        stored_ok = write_entry(folder, key, pack(scene, key), limit)
+        scene.cache = "stored" if stored_ok else "miss"
+        if stored_ok:
+            log.info(f"scene stored in the cache ({key[:12]}): the next throw into this photo skips "
+                     "calibrate, depth and geometry")
+        return scene
+    timings = {"load": t_load, "cache": t_read}
+    if on_stage:
+        on_stage("load", timings["load"])
+        on_stage("cache", timings["cache"])
+    log.info(f"scene from the cache ({key[:12]}): calibrate, depth and geometry skipped")
+    notes = list(loaded.notes) + list(stored["notes"])
+    return Scene(cfg, loaded, work, scale, stored["intrinsics"], Kw, stored["camera"], stored["depth_backend"],
+                 stored["raw_depth"], stored["depth"], stored["geometry"], timings, notes, stored["encoding"],
+                 cache="hit")
 
 
 def throw_into(scene: Scene, config: ShotConfig, *, world: Optional[World] = None,
@@ -570,12 +604,10 @@ def compose(photo: str | Path | Photo, config: Optional[ShotConfig] = None, *,
     ``on_stage(name, seconds)`` is called as each stage finishes (for progress display).
     ``render=False`` stops after the trajectory (no ball frames), for callers that only
     need the motion. ``cache=True`` takes the scene from the per-photo scene cache when it
-    is there and stores it when not (``cache.cached_scene``; the shot is the same bytes).
+    is there and stores it when not (:func:`cached_scene`; the shot is the same bytes).
     """
     cfg = (config or ShotConfig()).validate()
     if cache:
-        from .cache import cached_scene
-
         scene = cached_scene(photo, cfg, on_stage=on_stage)
     else:
         scene = estimate_scene(photo, cfg, on_stage=on_stage)

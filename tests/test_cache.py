@@ -17,7 +17,7 @@ import pytest
 from PIL import Image
 from typer.testing import CliRunner
 
-from bouncecomp import cache
+from bouncecomp import cache, pipeline
 from bouncecomp.batch.discover import Job
 from bouncecomp.batch.run import render_one
 from bouncecomp.cli import app
@@ -196,9 +196,9 @@ def test_a_bad_size_bound_is_one_line_through_the_cli(photo, tmp_path, monkeypat
 def test_a_hit_is_the_scene_the_miss_estimated(photo, folder, backend):
     cfg = ShotConfig(depth=DepthSettings(backend=backend))
     fresh = estimate_scene(photo, cfg)
-    miss = cache.cached_scene(photo, cfg)
+    miss = pipeline.cached_scene(photo, cfg)
     assert miss.cache == "stored" and len(_entries(folder)) == 1
-    hit = cache.cached_scene(photo, cfg)
+    hit = pipeline.cached_scene(photo, cfg)
     assert hit.cache == "hit" and set(hit.timings) == {"load", "cache"}
     _assert_same_scene(hit, fresh)
     _assert_same_scene(miss, fresh)
@@ -207,13 +207,13 @@ def test_a_hit_is_the_scene_the_miss_estimated(photo, folder, backend):
 
 
 def test_use_cache_false_neither_reads_nor_writes(photo, folder):
-    scene = cache.cached_scene(photo, PRIOR, use_cache=False)
+    scene = pipeline.cached_scene(photo, PRIOR, use_cache=False)
     assert scene.cache == "off" and not folder.exists()
-    cache.cached_scene(photo, PRIOR)
+    pipeline.cached_scene(photo, PRIOR)
     (entry,) = folder.glob("*.scene")
     old = time.time() - 1000
     os.utime(entry, (old, old))
-    assert cache.cached_scene(photo, PRIOR, use_cache=False).cache == "off"
+    assert pipeline.cached_scene(photo, PRIOR, use_cache=False).cache == "off"
     assert entry.stat().st_mtime == pytest.approx(old)  # not even touched
 
 
@@ -238,19 +238,19 @@ def test_least_recently_used_entries_go_first(photo, folder):
 
 
 def test_the_bound_env_var_holds_through_the_pipeline(photo, tmp_path, folder, monkeypatch):
-    one = cache.cached_scene(photo, PRIOR)
+    one = pipeline.cached_scene(photo, PRIOR)
     size = (folder / _entries(folder)[0]).stat().st_size
     monkeypatch.setenv("BOUNCECOMP_CACHE_SIZE", str(int(1.5 * size)))
-    cache.cached_scene(photo, replace(PRIOR, seed=1))  # another scene of the same photo
+    pipeline.cached_scene(photo, replace(PRIOR, seed=1))  # another scene of the same photo
     assert len(_entries(folder)) == 1
-    assert cache.cached_scene(photo, PRIOR).cache == "stored"  # the first was evicted
+    assert pipeline.cached_scene(photo, PRIOR).cache == "stored"  # the first was evicted
     monkeypatch.setenv("BOUNCECOMP_CACHE_SIZE", "0")  # 0: off
-    assert cache.cached_scene(photo, replace(PRIOR, seed=2)).cache == "off" and len(_entries(folder)) == 1
+    assert pipeline.cached_scene(photo, replace(PRIOR, seed=2)).cache == "off" and len(_entries(folder)) == 1
     assert one.cache == "stored"
 
 
 def test_stale_temporary_files_of_killed_writers_are_cleared(photo, folder):
-    cache.cached_scene(photo, PRIOR)
+    pipeline.cached_scene(photo, PRIOR)
     stale, fresh = folder / ".tmp-x.scene.123", folder / ".tmp-y.scene.456"
     stale.write_bytes(b"half")
     fresh.write_bytes(b"being written")
@@ -294,7 +294,7 @@ DAMAGE = {
 
 @pytest.mark.parametrize("damage", list(DAMAGE))
 def test_a_damaged_or_foreign_entry_is_never_loaded_and_is_rebuilt(photo, folder, damage, caplog):
-    good_scene = cache.cached_scene(photo, PRIOR)
+    good_scene = pipeline.cached_scene(photo, PRIOR)
     key = cache.scene_key(photo, PRIOR)
     path = folder / f"{key}.scene"
     good = path.read_bytes()
@@ -304,12 +304,12 @@ def test_a_damaged_or_foreign_entry_is_never_loaded_and_is_rebuilt(photo, folder
         cache.unpack(bad, key)
     path.write_bytes(bad)
     with caplog.at_level(logging.INFO, logger="bouncecomp"):
-        again = cache.cached_scene(photo, PRIOR)
+        again = pipeline.cached_scene(photo, PRIOR)
     assert again.cache == "stored"  # estimated again, not read
     assert any("scene cache entry ignored" in r.getMessage() for r in caplog.records)
     cache.unpack(path.read_bytes(), key)  # rebuilt over: a good entry again
     _assert_same_scene(again, good_scene)
-    assert cache.cached_scene(photo, PRIOR).cache == "hit"
+    assert pipeline.cached_scene(photo, PRIOR).cache == "hit"
 
 
 # ---------------------------------------------------------------------------
@@ -502,8 +502,8 @@ def test_a_hit_remakes_the_processed_copy_of_a_large_photo_at_the_size_it_was_es
     rgb = cv2.resize(cv2.imread(str(room_photo(tmp_path / "small.png"))), (2400, 1350), interpolation=cv2.INTER_LINEAR)
     photo = tmp_path / "large.png"
     cv2.imwrite(str(photo), rgb)
-    miss = cache.cached_scene(photo, PRIOR)
-    hit = cache.cached_scene(photo, PRIOR)
+    miss = pipeline.cached_scene(photo, PRIOR)
+    hit = pipeline.cached_scene(photo, PRIOR)
     assert (miss.cache, hit.cache) == ("stored", "hit")
     assert miss.work.shape == (1080, 1920, 3) and miss.scale == 0.8
     _assert_same_scene(hit, miss)

@@ -918,7 +918,7 @@ def write_calibration(rgb: np.ndarray, camera, out_dir: str | Path, stem: str) -
     and ``<stem>_calibration.json`` (the camera used and what the lines said); each written
     atomically, so none is ever half-written.
 
-    ``rgb`` is the image the lines were found on, ``camera`` the pipeline's CameraUsed.
+    ``rgb`` is the image the lines were found on, ``camera`` the shot's CameraUsed (geometry.py).
     """
     from ..calibrate import overlay
 

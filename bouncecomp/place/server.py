@@ -46,13 +46,13 @@ from urllib.parse import parse_qs, urlsplit
 
 import numpy as np
 
-from ..cache import cached_arrays, cached_scene
+from ..cache import cached_arrays
 from ..camera import project
 from ..config import ShotConfig, preset_names
 from ..errors import BouncecompError, InputError
 from ..export import check_output_root, write_shot
 from ..physics import World
-from ..pipeline import Shot, render_frames, throw_into
+from ..pipeline import Shot, cached_scene, render_frames, throw_into
 
 log = logging.getLogger("bouncecomp")
 
