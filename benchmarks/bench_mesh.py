@@ -32,7 +32,7 @@ sys.path.insert(0, str(REPO))
 
 def views(nyu: str, boxes: int):
     from bouncecomp.config import CameraSettings
-    from bouncecomp.depth.base import get_backend
+    from bouncecomp.depth import get_backend
     from bouncecomp.config import DepthSettings
     from bouncecomp.evaluate.boxrooms import render_box_room
     from bouncecomp.evaluate.depth_eval import nyu_frames

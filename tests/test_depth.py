@@ -626,3 +626,17 @@ EXR_RLE_HALF_BGR = (
     "UlVXWlteX2FiZGVmSAKA/38FgP9/A4D/igKA/38FgP9/A4D/fgKA/38FgP9/A4ALAAAATgAAAM1AUFJVV1pbXl9hYmRlZmdo"
     "f1BSVVdaW15fYWJkZWZnaH9QUlVXWlteX2FiZGVmZ2h5gH8FgP9/BYD9ioB/BYD/fwWA/X6AfwWA/38FgA=="
 )
+
+
+@pytest.mark.parametrize("call", ["get_backend(DepthSettings(backend='prior'))",
+                                  "select_backend(DepthSettings(backend='prior'))",
+                                  "resolve_name('file')", "backend_names()"])
+def test_each_way_into_the_registry_works_in_a_fresh_process(call):
+    """A fresh process (a batch or annotate worker) has no backend registered until one is asked for:
+    each entry point imports the built-in backends before it looks one up."""
+    import subprocess
+    import sys
+
+    code = f"from bouncecomp.config import DepthSettings\nfrom bouncecomp.depth import *\nprint({call})\n"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
