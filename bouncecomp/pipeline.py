@@ -379,8 +379,8 @@ def estimate_scene(photo: str | Path | Photo, config: Optional[ShotConfig] = Non
 
 
 def cached_scene(photo, config=None, *, use_cache: bool = True, on_stage=None):
-    """:func:`estimate_scene` through the per-photo scene cache (cache.py): the stored scene when there is one, else the
-    estimated scene (then stored). ``photo``: a path (a ``Photo`` already in memory is estimated as it
+    """:func:`estimate_scene` through the per-photo scene cache (cache.py): the stored scene when there is
+    one, else the estimated scene (then stored). ``photo``: a path (a ``Photo`` already in memory is estimated as it
     is: there are no file bytes to key it by). ``scene.cache`` says what happened: "hit", "stored",
     "miss" (estimated, not stored: the folder could not be written, or the entry is over the bound)
     or "off" (not asked, or no key could be made; the stage that cannot read its input says so).
@@ -392,18 +392,20 @@ def cached_scene(photo, config=None, *, use_cache: bool = True, on_stage=None):
     from .errors import BouncecompError
 
     cfg = (config or ShotConfig()).validate()
-    limit = size_limit() if use_cache else 0
-    if isinstance(photo, Photo) or limit == 0:
+
+    def uncached() -> Scene:
         scene = estimate_scene(photo, cfg, on_stage=on_stage)
         scene.cache = "off"
         return scene
+
+    limit = size_limit() if use_cache else 0
+    if isinstance(photo, Photo) or limit == 0:
+        return uncached()
     try:
         key = scene_key(photo, cfg)
     except (OSError, BouncecompError) as exc:  # estimate_scene names the unreadable input
         log.debug(f"scene cache not used: {exc}")
-        scene = estimate_scene(photo, cfg, on_stage=on_stage)
-        scene.cache = "off"
-        return scene
+        return uncached()
     folder = scenes_dir()
 
     t0 = time.perf_counter()

@@ -92,10 +92,16 @@ def load_head(folder: Optional[str | Path] = None) -> Optional[UpHead]:
     """The up head of ``models/`` (or ``folder``), or None when there is none, or when its card says it read
     the encoding of another depth network than the one beside it; read once per file version."""
     path = head_path(folder)
+    stamp = tuple(_stamp(p) for p in (path, path.with_name(WEIGHTS_NAME), weights.card_path(NAME, path.parent)))
+    if None in stamp[:2]:  # no head, or no depth network beside it (a head without its card warns in _load)
+        return None
+    return _load(str(path), stamp)
+
+
+def _stamp(path: Path) -> Optional[tuple]:
+    """(size, modification time) of a file, None when it cannot be read."""
     try:
-        stamp = tuple((st.st_size, st.st_mtime_ns) for st in (path.stat(), path.with_name(WEIGHTS_NAME).stat()))
+        st = path.stat()
     except OSError:
         return None
-    card = weights.card_path(NAME, path.parent)
-    stamp += ((card.stat().st_size, card.stat().st_mtime_ns) if card.is_file() else None,)
-    return _load(str(path), stamp)
+    return st.st_size, st.st_mtime_ns

@@ -50,13 +50,12 @@ def train_up(folders: list, out: str | Path, *, epochs: int = 60, seed: int = 0,
     import torch
 
     from ..depth.up import NAME, UpHead
+    from ..synth.annotations import require_annotation
 
     if epochs < 1 or members < 1:
         raise InputError(f"--epochs and --members must be >= 1, got {epochs} and {members}")
     t0 = time.time()
     folders = list(folders)
-    from ..synth.annotations import require_annotation
-
     shas = {require_annotation(f, scene).get("weights_sha256") for f in folders}
     if len(shas) != 1 or None in shas:
         raise InputError("the folders' annotations come from different depth networks (or say not which): "
